@@ -1,0 +1,1 @@
+"""Active viewpoint selection: environment, agents, evaluation, logging and the command line."""

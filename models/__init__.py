@@ -1,0 +1,1 @@
+"""Perception: dataset readers, split protocol, preprocessing, CNN, calibration, orientation, belief."""

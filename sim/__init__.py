@@ -1,0 +1,1 @@
+"""MuJoCo scene, UUV placement and ray casting for the FLS simulator."""
