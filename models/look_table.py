@@ -1,0 +1,131 @@
+"""Precomputed observations: what the CNN and the orientation estimator say about every frame.
+
+Policy training and evaluation read looks from this table instead of running the CNN, so PPO is
+not bound by perception speed. For each frame the table holds draw 0 (the clean image) and
+draws 1..D (the GUIDE's perturbed condition: random occlusion and jitter, fixed seeds). Train
+frames carry out-of-fold posteriors (from cross-fitted CNNs that did not see them), test frames
+the deployed CNN's posteriors, so belief dynamics in training match those at test time.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+PARTITIONS = ("train", "val", "test", "dropped")
+"""Partition codes stored per frame (index into this tuple)."""
+
+
+@dataclass(frozen=True)
+class SequenceLooks:
+    """Every frame of one (object, crop, pose) turntable sequence."""
+
+    sequence_id: str
+    label: int
+    azimuth_deg: np.ndarray  # (N,) turntable azimuth of each frame
+    partition: np.ndarray  # (N,) int8 index into PARTITIONS
+    posterior: np.ndarray  # (N, 1 + D, C) calibrated CNN posterior; draw 0 is clean
+    orientation_deg: np.ndarray  # (N, 1 + D) Radon orientation in [0, 180)
+
+    @property
+    def perturbed_draws(self) -> int:
+        return self.posterior.shape[1] - 1
+
+    def frames_in(self, partition: str) -> np.ndarray:
+        return np.flatnonzero(self.partition == PARTITIONS.index(partition))
+
+
+@dataclass(frozen=True)
+class LookTable:
+    class_names: tuple[str, ...]
+    class_prior: np.ndarray  # (C,) class frequencies of the CNN's training frames
+    confusion: np.ndarray  # (C, C) P(CNN predicts z | class x) on frames the CNN did not fit
+    sequences: tuple[SequenceLooks, ...]
+    key: str  # hash of checkpoint + data manifest + settings the table was built from
+
+    @property
+    def num_classes(self) -> int:
+        return len(self.class_names)
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write atomically (temporary file in the same folder, then rename)."""
+        path = Path(path)
+        arrays: dict[str, np.ndarray] = {
+            "class_prior": self.class_prior,
+            "confusion": self.confusion,
+        }
+        meta = {"class_names": list(self.class_names), "key": self.key, "sequences": []}
+        for i, seq in enumerate(self.sequences):
+            meta["sequences"].append({"sequence_id": seq.sequence_id, "label": int(seq.label)})
+            for field in ("azimuth_deg", "partition", "posterior", "orientation_deg"):
+                arrays[f"{i}/{field}"] = getattr(seq, field)
+        arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
+        os.close(fd)
+        try:
+            np.savez_compressed(tmp, **arrays)
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "LookTable":
+        with np.load(path) as data:
+            meta = json.loads(bytes(data["meta"]).decode())
+            sequences = tuple(
+                SequenceLooks(
+                    sequence_id=s["sequence_id"],
+                    label=s["label"],
+                    **{f: data[f"{i}/{f}"] for f in ("azimuth_deg", "partition", "posterior", "orientation_deg")},
+                )
+                for i, s in enumerate(meta["sequences"])
+            )
+            return cls(
+                class_names=tuple(meta["class_names"]),
+                class_prior=data["class_prior"],
+                confusion=data["confusion"],
+                sequences=sequences,
+                key=meta["key"],
+            )
+
+
+def synthetic_look_table(
+    rng: np.random.Generator,
+    num_classes: int = 4,
+    sequences_per_class: int = 2,
+    frames: int = 96,
+    perturbed_draws: int = 2,
+    accuracy: float = 0.7,
+) -> LookTable:
+    """A small table for tests: each frame's posterior peaks on the true class with probability
+    ``accuracy`` (else on a random class); partitions follow the sector protocol."""
+    from models.splits import sector_partition  # local: splits imports nothing from here
+
+    names = tuple(f"class-{i}" for i in range(num_classes))
+    sequences = []
+    for label in range(num_classes):
+        for s in range(sequences_per_class):
+            azimuth = 360.0 * np.arange(frames) / frames
+            peak = np.where(rng.random((frames, 1 + perturbed_draws)) < accuracy, label,
+                            rng.integers(0, num_classes, (frames, 1 + perturbed_draws)))
+            logits = rng.normal(0.0, 0.5, (frames, 1 + perturbed_draws, num_classes))
+            np.put_along_axis(logits, peak[..., None], 2.5, axis=-1)
+            posterior = np.exp(logits) / np.exp(logits).sum(-1, keepdims=True)
+            sequences.append(SequenceLooks(
+                sequence_id=f"{names[label]}/object-pose{s}",
+                label=label,
+                azimuth_deg=azimuth,
+                partition=sector_partition(azimuth),
+                posterior=posterior,
+                orientation_deg=rng.uniform(0.0, 180.0, (frames, 1 + perturbed_draws)),
+            ))
+    confusion = np.full((num_classes, num_classes), (1 - accuracy) / num_classes)
+    confusion[np.diag_indices(num_classes)] += accuracy
+    return LookTable(names, np.full(num_classes, 1.0 / num_classes), confusion, tuple(sequences), "synthetic")
