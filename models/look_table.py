@@ -31,6 +31,7 @@ class SequenceLooks:
     partition: np.ndarray  # (N,) int8 index into PARTITIONS
     posterior: np.ndarray  # (N, 1 + D, C) calibrated CNN posterior; draw 0 is clean
     orientation_deg: np.ndarray  # (N, 1 + D) Radon orientation in [0, 180)
+    frame_paths: tuple[str, ...] = ()  # image file per frame (empty for synthetic tables)
 
     @property
     def perturbed_draws(self) -> int:
@@ -61,7 +62,8 @@ class LookTable:
         }
         meta = {"class_names": list(self.class_names), "key": self.key, "sequences": []}
         for i, seq in enumerate(self.sequences):
-            meta["sequences"].append({"sequence_id": seq.sequence_id, "label": int(seq.label)})
+            meta["sequences"].append({"sequence_id": seq.sequence_id, "label": int(seq.label),
+                                      "frame_paths": list(seq.frame_paths)})
             for field in ("azimuth_deg", "partition", "posterior", "orientation_deg"):
                 arrays[f"{i}/{field}"] = getattr(seq, field)
         arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
@@ -83,6 +85,7 @@ class LookTable:
                 SequenceLooks(
                     sequence_id=s["sequence_id"],
                     label=s["label"],
+                    frame_paths=tuple(s["frame_paths"]),
                     **{f: data[f"{i}/{f}"] for f in ("azimuth_deg", "partition", "posterior", "orientation_deg")},
                 )
                 for i, s in enumerate(meta["sequences"])
