@@ -1,0 +1,336 @@
+"""Side-by-side evaluation of viewpoint agents under the GUIDE's protocol, and its report.
+
+``evaluate(config)`` draws one list of test episodes per condition (target sequence, azimuth
+offset in an even sector, start viewpoint, perturbed draw per viewpoint) and replays exactly
+those episodes for every agent. Accuracies come from the cached look table; decision times are
+measured around ``agent.act`` in that run; whole-look and whole-episode times are measured live
+(frame read from disk, ``perception.observe``, belief update, decision) on the first
+``live_timing_episodes`` episodes when a perception pipeline is given or can be loaded, all in
+this process on one thread after warm-up. Without one, step and episode times are the table
+run's and ``timing_source`` says ``table``.
+
+Writes ``report.json`` (``protocol`` and ``conditions.{clean,perturbed}.agents.NAME`` =
+METRICS of :func:`agents.metrics.summarize`), ``report.md`` (the paper's Tables 1 and 2 plus
+extra columns and the ablation rows) and three plots under ``out_dir``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from agents.env import DEFAULT_RADIUS_M, STOP_ACTION, ActiveFLSEnv, EpisodeSpec, RewardWeights
+from agents.metrics import EpisodeLog, summarize
+from agents.plots import plot_accuracy_curves, plot_timing, plot_trajectories, write_atomic
+from agents.policies import DEFAULT_STOP_CONFIDENCE, POLICY_AGENTS, Agent, AgentContext, make_agent
+from models.look_table import LookTable, SequenceLooks
+from models.paths import RUNS_DIR
+
+DEFAULT_AGENTS = ("proposed", "model_free", "greedy_eig", "random", "sweep", "all_views")
+CONDITIONS = {"clean": 0.0, "perturbed": 1.0}
+"""Condition name -> share of perturbed episodes."""
+DEFAULT_POLICY_ROOT = RUNS_DIR / "demo" / "ppo"
+
+
+@dataclass(frozen=True)
+class EvaluateConfig:
+    """One evaluation run (every knob here; serialised into report.json's protocol)."""
+
+    agents: tuple[str, ...] = DEFAULT_AGENTS
+    """Agents to compare (names in agents.policies.AGENT_FACTORIES or given in policy_dirs)."""
+    out_dir: Path = RUNS_DIR / "demo"
+    """Where report.json, report.md and the plots go."""
+    episodes: int = 2000
+    """Test episodes per condition (the same episodes for every agent)."""
+    seed: int = 0
+    """Seeds the episode draws and the agents' own randomness."""
+    cnn_dir: Path = RUNS_DIR / "demo" / "cnn"
+    """CNN run: its cached look table and its checkpoint for live timing."""
+    data_dir: Path | None = None
+    """Real dataset folder (None: models.paths resolution)."""
+    policy_dirs: tuple[tuple[str, Path], ...] = ()
+    """(name, folder) of trained policies; proposed/model_free default to runs/demo/ppo/NAME.
+    A name not in ``agents`` is evaluated too (ablations)."""
+    conditions: tuple[str, ...] = tuple(CONDITIONS)
+    """Conditions to run (clean, perturbed)."""
+    radius_m: float = DEFAULT_RADIUS_M
+    """Radius of the viewpoint circle (path lengths)."""
+    reward: RewardWeights = field(default_factory=RewardWeights)
+    """Reward weights (greedy EIG's costs; env rewards do not enter any metric)."""
+    stop_confidence: float = DEFAULT_STOP_CONFIDENCE
+    """Confidence stop of random, sweep and greedy_eig."""
+    live_timing_episodes: int = 20
+    """Episodes per agent and condition timed live with perception (0: table timing only)."""
+    warmup_episodes: int = 5
+    """Untimed episodes per agent before timing."""
+    trajectory_agent: str = "proposed"
+    """Agent whose episodes the trajectory plot shows (falls back to the first agent)."""
+    source: str = "turntable"
+    """View source name written to the protocol."""
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError("episodes must be positive")
+        unknown = set(self.conditions) - set(CONDITIONS)
+        if unknown:
+            raise ValueError(f"unknown conditions {sorted(unknown)}; known: {list(CONDITIONS)}")
+
+    def policy_dir(self, name: str) -> Path | None:
+        given = dict(self.policy_dirs)
+        if name in given:
+            return Path(given[name])
+        return DEFAULT_POLICY_ROOT / name if name in POLICY_AGENTS else None
+
+    @property
+    def all_agents(self) -> tuple[str, ...]:
+        return tuple(self.agents) + tuple(n for n, _ in self.policy_dirs if n not in self.agents)
+
+
+class Perceiver(Protocol):
+    def observe(self, image_gray_u8: np.ndarray, rng: np.random.Generator | None = None,
+                perturbed: bool = False) -> Any: ...
+
+
+class LiveLookSource:
+    """Runs a look live: read the frame image, then ``perception.observe`` (timing only)."""
+
+    def __init__(self, perception: Perceiver, root: Path | None) -> None:
+        import cv2  # local: only live timing reads images
+
+        self._cv2 = cv2
+        self.perception = perception
+        self.root = root
+
+    def look(self, sequence: SequenceLooks, frame: int, draw: int,
+             rng: np.random.Generator) -> tuple[np.ndarray, float]:
+        path = Path(sequence.frame_paths[frame])
+        if not path.is_absolute() and self.root is not None:
+            path = self.root / path
+        image = self._cv2.imread(str(path), self._cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise FileNotFoundError(f"cannot read frame image {path}")
+        observation = self.perception.observe(image, rng=rng, perturbed=draw > 0)
+        return observation.posterior, float(observation.orientation_deg)
+
+
+def draw_episodes(table: LookTable, count: int, perturbed_probability: float,
+                  rng: np.random.Generator) -> list[EpisodeSpec]:
+    """Test episodes under the sector protocol."""
+    sampler = ActiveFLSEnv(table, partition="test", perturbed_probability=perturbed_probability)
+    return [sampler.sample_episode(rng) for _ in range(count)]
+
+
+def run_episode(env: ActiveFLSEnv, agent: Agent, spec: EpisodeSpec, seed: int) -> tuple[EpisodeLog, list[float]]:
+    """Play one given episode; returns its log and the time of each whole look (ms)."""
+    clock = time.perf_counter
+    start = clock()
+    observation, _ = env.reset(seed=seed, options={"episode": spec})
+    agent.reset(np.random.default_rng(seed))
+    look_ms = [(clock() - start) * 1e3]
+    predictions, viewpoints = [env.prediction()], [spec.start_viewpoint]
+    beliefs = [env.declared_distribution().copy()]
+    decision_ms: list[float] = []
+    path = 0.0
+    while True:
+        state = env.decision_state(observation)
+        t0 = clock()
+        action = agent.act(state)
+        decision_ms.append((clock() - t0) * 1e3)
+        if not state.action_mask[action]:
+            raise RuntimeError(f"agent {agent.name} chose masked action {action}")
+        t0 = clock()
+        observation, _, terminated, _, info = env.step(action)
+        if action != STOP_ACTION:
+            look_ms.append((clock() - t0) * 1e3)
+            predictions.append(info["prediction"])
+            viewpoints.append(action)
+            beliefs.append(env.declared_distribution().copy())
+            path += info["distance_m"]
+        if terminated:
+            break
+    episode_ms = (clock() - start) * 1e3
+    step_ms = [look + decision for look, decision in zip(look_ms, decision_ms + [0.0])]
+    log = EpisodeLog(label=env.label, predictions=tuple(predictions), viewpoints=tuple(viewpoints),
+                     beliefs=np.asarray(beliefs), path_length_m=path, decision_ms=tuple(decision_ms),
+                     episode_ms=episode_ms)
+    return log, step_ms
+
+
+def _load_perception(config: EvaluateConfig) -> Perceiver | None:
+    checkpoint = Path(config.cnn_dir) / "cnn.pt"
+    try:
+        from models.perception import Perception
+    except ImportError:
+        print("evaluate: models.perception is not available; step/episode times come from the table")
+        return None
+    if not checkpoint.is_file():
+        print(f"evaluate: no CNN checkpoint at {checkpoint}; step/episode times come from the table")
+        return None
+    return Perception.load(checkpoint)
+
+
+def _frame_root(config: EvaluateConfig) -> Path | None:
+    from models.paths import resolve_data_dir
+
+    try:
+        return resolve_data_dir(config.data_dir)
+    except FileNotFoundError:
+        return None
+
+
+def _pick_trajectories(logs: list[EpisodeLog]) -> list[tuple[str, EpisodeLog]]:
+    right = [log for log in logs if log.correct] or logs
+    confident = min(right, key=lambda log: (log.observations, -log.final_confidence))
+    ambiguous = max(logs, key=lambda log: (log.observations, -float(np.max(log.beliefs[0]))))
+    return [("confident episode", confident), ("ambiguous episode", ambiguous)]
+
+
+def evaluate(config: EvaluateConfig, table: LookTable | None = None,
+             perception: Perceiver | None = None) -> dict:
+    """Run every agent on the same episodes in each condition; write and return the report.
+
+    ``table`` overrides the cached look table of ``config.cnn_dir`` (tests pass a synthetic
+    one); ``perception`` overrides loading ``config.cnn_dir/cnn.pt`` for live timing.
+    """
+    import torch
+
+    torch.set_num_threads(1)
+    if table is None:
+        from models.look_table_builder import load_or_build_look_table
+
+        table = load_or_build_look_table(config.cnn_dir, data_dir=config.data_dir, progress=True)
+    if perception is None and config.live_timing_episodes > 0:
+        perception = _load_perception(config)
+    context = AgentContext(table=table, radius_m=config.radius_m, reward=config.reward,
+                           stop_confidence=config.stop_confidence)
+    agents = {name: make_agent(name, AgentContext(**{**context.__dict__, "policy_dir": config.policy_dir(name)}))
+              for name in config.all_agents}
+    live = LiveLookSource(perception, _frame_root(config)) if perception is not None else None
+    timing_source = "live" if live is not None else "table"
+
+    report: dict = {
+        "protocol": {
+            "split": "sector", "source": config.source, "episodes": config.episodes, "seed": config.seed,
+            "partition": "test", "table_key": table.key, "timing_source": timing_source,
+            "config": json.loads(json.dumps(asdict(config), default=str)),
+            "agents": {name: {"env_options": agent.env_options, "training": getattr(agent, "training", None),
+                              "policy_dir": None if config.policy_dir(name) is None else str(config.policy_dir(name))}
+                       for name, agent in agents.items()},
+        },
+        "conditions": {},
+    }
+    trajectory_logs: list[EpisodeLog] = []
+    trajectory_agent = config.trajectory_agent if config.trajectory_agent in agents else next(iter(agents))
+    for c_index, condition in enumerate(config.conditions):
+        specs = draw_episodes(table, config.episodes, CONDITIONS[condition],
+                              np.random.default_rng([config.seed, c_index]))
+        seeds = [int(s) for s in np.random.default_rng([config.seed, c_index, 1]).integers(2**31, size=len(specs))]
+        results = {}
+        for name, agent in agents.items():
+            env = ActiveFLSEnv(table, partition="test", radius_m=config.radius_m, reward=config.reward,
+                               **agent.env_options)
+            for spec, seed in zip(specs[:config.warmup_episodes], seeds):
+                run_episode(env, agent, spec, seed)
+            logs, step_ms, episode_ms = [], [], []
+            for spec, seed in tqdm(list(zip(specs, seeds)), desc=f"{condition} {name}", leave=False):
+                log, steps = run_episode(env, agent, spec, seed)
+                logs.append(log)
+                step_ms.extend(steps)
+                episode_ms.append(log.episode_ms)
+            if live is not None:
+                live_env = ActiveFLSEnv(table, partition="test", radius_m=config.radius_m, reward=config.reward,
+                                        look_source=live, **agent.env_options)
+                timed = list(zip(specs, seeds))[:config.live_timing_episodes]
+                for spec, seed in timed[:config.warmup_episodes]:
+                    run_episode(live_env, agent, spec, seed)
+                step_ms, episode_ms = [], []
+                for spec, seed in timed:
+                    log, steps = run_episode(live_env, agent, spec, seed)
+                    step_ms.extend(steps)
+                    episode_ms.append(log.episode_ms)
+            results[name] = summarize(logs, step_ms, episode_ms, timing_source)
+            if condition == "clean" and name == trajectory_agent:
+                trajectory_logs = logs
+        report["conditions"][condition] = {"agents": results}
+
+    out_dir = Path(config.out_dir)
+    write_atomic(out_dir / "report.json", json.dumps(report, indent=2).encode())
+    write_atomic(out_dir / "report.md", render_markdown(report).encode())
+    plot_accuracy_curves({c: v["agents"] for c, v in report["conditions"].items()}, out_dir / "accuracy_vs_looks.png")
+    plot_timing({c: v["agents"] for c, v in report["conditions"].items()}, out_dir / "timing.png")
+    if trajectory_logs:
+        plot_trajectories([(f"{trajectory_agent}: {t}", log) for t, log in _pick_trajectories(trajectory_logs)],
+                          table.class_names, out_dir / "trajectories.png")
+    return report
+
+
+def _fmt(value: float | None, digits: int = 3) -> str:
+    return "never" if value is None else f"{value:.{digits}f}"
+
+
+def _ablations(report: dict) -> list[str]:
+    """PPO belief-state agents whose observation or reward differs from ``proposed``'s."""
+    agents = report["protocol"]["agents"]
+    return [name for name, spec in agents.items()
+            if name not in DEFAULT_AGENTS and spec["policy_dir"] is not None]
+
+
+def render_markdown(report: dict) -> str:
+    """report.md: Table 1 (recognition), Table 2 (timing), ablations."""
+    protocol = report["protocol"]
+    conditions = report["conditions"]
+    lines = [
+        "# Active viewpoint selection: evaluation",
+        "",
+        f"Split `{protocol['split']}`, source `{protocol['source']}`, {protocol['episodes']} test episodes per "
+        f"condition (the same for every agent), seed {protocol['seed']}, look table `{protocol['table_key']}`. "
+        f"Step and episode times from: {protocol['timing_source']}.",
+        "",
+        "## Table 1: recognition",
+        "",
+        "| condition | agent | final accuracy [95% CI] | steps to 90% | mean looks | mean path [m] | ECE |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for condition, block in conditions.items():
+        for name, m in block["agents"].items():
+            lo, hi = m["final_accuracy_ci95"]
+            lines.append(f"| {condition} | {name} | {m['final_accuracy']:.3f} [{lo:.3f}, {hi:.3f}] | "
+                         f"{_fmt(m['steps_to_90'], 2)} | {m['mean_observations']:.2f} | "
+                         f"{m['mean_path_length_m']:.2f} | {m['ece_final_belief']:.3f} |")
+    lines += ["", "## Table 2: computation (medians, one thread)", "",
+              "| condition | agent | decision per step [ms] | whole look [ms] | episode [ms] |",
+              "| --- | --- | --- | --- | --- |"]
+    for condition, block in conditions.items():
+        for name, m in block["agents"].items():
+            lines.append(f"| {condition} | {name} | {_fmt(m['decision_ms_median'], 4)} | "
+                         f"{_fmt(m['step_ms_median'], 3)} | {_fmt(m['episode_ms_median'], 3)} |")
+    lines += ["", "## Accuracy after n looks", "",
+              "| condition | agent | " + " | ".join(str(n) for n in range(1, 9)) + " |",
+              "| --- | --- | " + " | ".join("---" for _ in range(8)) + " |"]
+    for condition, block in conditions.items():
+        for name, m in block["agents"].items():
+            lines.append(f"| {condition} | {name} | " + " | ".join(f"{a:.3f}" for a in m["accuracy_by_observations"]) + " |")
+    ablations = _ablations(report)
+    lines += ["", "## Ablations", ""]
+    if ablations:
+        lines += ["| condition | agent | trained as | final accuracy | mean looks | steps to 90% |",
+                  "| --- | --- | --- | --- | --- | --- |"]
+        for condition, block in conditions.items():
+            for name in ("proposed", *ablations):
+                if name in block["agents"]:
+                    m = block["agents"][name]
+                    training = protocol["agents"][name]["training"] or {}
+                    variant = ", ".join(f"{k}={training[k]}" for k in ("orientation_features", "info_reward")
+                                        if k in training)
+                    lines.append(f"| {condition} | {name} | {variant} | {m['final_accuracy']:.3f} | "
+                                 f"{m['mean_observations']:.2f} | {_fmt(m['steps_to_90'], 2)} |")
+    else:
+        lines.append("No ablation policies were given (evaluate `--policy NAME=DIR` adds one).")
+    lines += ["", "Plots: `accuracy_vs_looks.png`, `trajectories.png`, `timing.png`.", ""]
+    return "\n".join(lines)

@@ -1,0 +1,121 @@
+"""Figures of training and evaluation, and atomic writing of every output file of agents/.
+
+Each plot function takes plain data (curve rows, METRICS dicts, episode logs) and a path, and
+writes one PNG atomically; nothing here computes a metric.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import tempfile
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from agents.env import NUM_VIEWPOINTS, VIEWPOINT_SPACING_DEG  # noqa: E402
+from agents.metrics import EpisodeLog  # noqa: E402
+
+
+def write_atomic(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to a temporary file next to ``path``, then rename it into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _save(figure: plt.Figure, path: str | os.PathLike) -> None:
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=120, bbox_inches="tight")
+    plt.close(figure)
+    write_atomic(path, buffer.getvalue())
+
+
+def plot_training_curve(rows: Sequence[Mapping], path: str | os.PathLike, title: str) -> None:
+    """Mean episode reward, declared-class accuracy and looks per episode against env steps."""
+    figure, axes = plt.subplots(1, 3, figsize=(13, 3.5))
+    steps = [r["timesteps"] for r in rows]
+    for axis, key, label in zip(axes, ("episode_reward_mean", "accuracy", "episode_length_mean"),
+                                ("mean episode reward", "accuracy (train episodes)", "steps per episode")):
+        axis.plot(steps, [r[key] for r in rows], marker="." if len(rows) < 30 else None)
+        axis.set_xlabel("env steps")
+        axis.set_ylabel(label)
+        axis.grid(alpha=0.3)
+    figure.suptitle(title)
+    _save(figure, path)
+
+
+def plot_accuracy_curves(conditions: Mapping[str, Mapping[str, Mapping]], path: str | os.PathLike) -> None:
+    """Accuracy against number of looks, one line per agent, one panel per condition."""
+    figure, axes = plt.subplots(1, len(conditions), figsize=(6 * len(conditions), 4), squeeze=False)
+    looks = np.arange(1, NUM_VIEWPOINTS + 1)
+    for axis, (condition, agents) in zip(axes[0], conditions.items()):
+        for name, metrics in agents.items():
+            axis.plot(looks, metrics["accuracy_by_observations"], marker="o", label=name)
+        axis.axhline(0.9, color="grey", linestyle=":", linewidth=1)
+        axis.set_title(condition)
+        axis.set_xlabel("looks (a stopped episode keeps its decision)")
+        axis.set_ylabel("accuracy")
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=8)
+    _save(figure, path)
+
+
+def plot_timing(conditions: Mapping[str, Mapping[str, Mapping]], path: str | os.PathLike) -> None:
+    """Median decision, step and episode times per agent (clean condition), log scale."""
+    agents = next(iter(conditions.values()))
+    keys = ("decision_ms_median", "step_ms_median", "episode_ms_median")
+    figure, axis = plt.subplots(figsize=(max(6, 1.3 * len(agents)), 4))
+    width = 0.8 / len(keys)
+    for i, key in enumerate(keys):
+        values = [agents[a][key] or 0.0 for a in agents]
+        axis.bar(np.arange(len(agents)) + (i - 1) * width, values, width, label=key.replace("_median", ""))
+    axis.set_xticks(np.arange(len(agents)), list(agents), rotation=20)
+    axis.set_yscale("log")
+    axis.set_ylabel("median time [ms]")
+    source = {m["timing_source"] for m in agents.values()}
+    axis.set_title(f"timing (one thread; step/episode from {'/'.join(sorted(source))})")
+    axis.legend(fontsize=8)
+    _save(figure, path)
+
+
+def plot_trajectories(samples: Sequence[tuple[str, EpisodeLog]], class_names: Sequence[str],
+                      path: str | os.PathLike) -> None:
+    """Per sample: the viewpoint circle with the path taken, and the belief after each look."""
+    figure, axes = plt.subplots(len(samples), 2, figsize=(12, 4.2 * len(samples)), squeeze=False,
+                                gridspec_kw={"width_ratios": [1, 2.2]})
+    angles = np.deg2rad(VIEWPOINT_SPACING_DEG * np.arange(NUM_VIEWPOINTS))
+    for (title, log), (circle, belief) in zip(samples, axes):
+        circle.plot(np.cos(np.linspace(0, 2 * np.pi, 200)), np.sin(np.linspace(0, 2 * np.pi, 200)),
+                    color="lightgrey")
+        circle.scatter(np.cos(angles), np.sin(angles), color="grey", zorder=2)
+        for k, a in enumerate(angles):
+            circle.annotate(str(k), (1.15 * np.cos(a), 1.15 * np.sin(a)), ha="center", va="center")
+        xs, ys = np.cos(angles[list(log.viewpoints)]), np.sin(angles[list(log.viewpoints)])
+        circle.plot(xs, ys, color="tab:blue", zorder=3)
+        circle.scatter(xs, ys, c=np.arange(len(xs)), cmap="viridis", zorder=4, s=60)
+        circle.scatter([xs[0]], [ys[0]], marker="*", s=250, color="tab:red", zorder=5, label="start")
+        circle.scatter([0], [0], marker="s", color="black")
+        circle.set_aspect("equal")
+        circle.set_axis_off()
+        verdict = "right" if log.correct else "wrong"
+        circle.set_title(f"{title}\n{log.observations} looks, {log.path_length_m:.1f} m, {verdict}")
+        image = belief.imshow(log.beliefs, aspect="auto", cmap="magma", vmin=0, vmax=1)
+        belief.set_yticks(range(log.observations), [f"look {i + 1} (v{v})" for i, v in enumerate(log.viewpoints)])
+        belief.set_xticks(range(len(class_names)), class_names, rotation=60, ha="right", fontsize=7)
+        belief.get_xticklabels()[log.label].set_color("tab:green")
+        belief.set_title(f"belief after each look (true: {class_names[log.label]})")
+        figure.colorbar(image, ax=belief, fraction=0.03)
+    _save(figure, path)
