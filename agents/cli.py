@@ -16,6 +16,8 @@ COMMAND_MODULES = [
     "agents.commands.data",
     "agents.commands.cnn",
     "agents.commands.perception_bench",
+    "agents.commands.train_policy",
+    "agents.commands.evaluate",
 ]
 
 

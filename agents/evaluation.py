@@ -28,6 +28,7 @@ from tqdm.auto import tqdm
 from agents.env import DEFAULT_RADIUS_M, STOP_ACTION, ActiveFLSEnv, EpisodeSpec, RewardWeights
 from agents.metrics import EpisodeLog, summarize
 from agents.plots import plot_accuracy_curves, plot_timing, plot_trajectories, write_atomic
+from agents.ppo import DEFAULT_POLICY_ROOT
 from agents.policies import DEFAULT_STOP_CONFIDENCE, POLICY_AGENTS, Agent, AgentContext, make_agent
 from models.look_table import LookTable, SequenceLooks
 from models.paths import RUNS_DIR
@@ -35,7 +36,6 @@ from models.paths import RUNS_DIR
 DEFAULT_AGENTS = ("proposed", "model_free", "greedy_eig", "random", "sweep", "all_views")
 CONDITIONS = {"clean": 0.0, "perturbed": 1.0}
 """Condition name -> share of perturbed episodes."""
-DEFAULT_POLICY_ROOT = RUNS_DIR / "demo" / "ppo"
 
 
 @dataclass(frozen=True)
@@ -100,22 +100,18 @@ class Perceiver(Protocol):
 class LiveLookSource:
     """Runs a look live: read the frame image, then ``perception.observe`` (timing only)."""
 
-    def __init__(self, perception: Perceiver, root: Path | None) -> None:
-        import cv2  # local: only live timing reads images
+    def __init__(self, perception: Perceiver) -> None:
+        from models.turntable import read_gray  # local: only live timing reads images
 
-        self._cv2 = cv2
+        self._read = read_gray
         self.perception = perception
-        self.root = root
 
     def look(self, sequence: SequenceLooks, frame: int, draw: int,
              rng: np.random.Generator) -> tuple[np.ndarray, float]:
-        path = Path(sequence.frame_paths[frame])
-        if not path.is_absolute() and self.root is not None:
-            path = self.root / path
-        image = self._cv2.imread(str(path), self._cv2.IMREAD_GRAYSCALE)
-        if image is None:
-            raise FileNotFoundError(f"cannot read frame image {path}")
-        observation = self.perception.observe(image, rng=rng, perturbed=draw > 0)
+        if not sequence.frame_paths:
+            raise ValueError(f"sequence {sequence.sequence_id} has no frame paths for live looks")
+        observation = self.perception.observe(self._read(Path(sequence.frame_paths[frame])), rng=rng,
+                                              perturbed=draw > 0)
         return observation.posterior, float(observation.orientation_deg)
 
 
@@ -175,15 +171,6 @@ def _load_perception(config: EvaluateConfig) -> Perceiver | None:
     return Perception.load(checkpoint)
 
 
-def _frame_root(config: EvaluateConfig) -> Path | None:
-    from models.paths import resolve_data_dir
-
-    try:
-        return resolve_data_dir(config.data_dir)
-    except FileNotFoundError:
-        return None
-
-
 def _pick_trajectories(logs: list[EpisodeLog]) -> list[tuple[str, EpisodeLog]]:
     right = [log for log in logs if log.correct] or logs
     confident = min(right, key=lambda log: (log.observations, -log.final_confidence))
@@ -211,7 +198,7 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
                            stop_confidence=config.stop_confidence)
     agents = {name: make_agent(name, AgentContext(**{**context.__dict__, "policy_dir": config.policy_dir(name)}))
               for name in config.all_agents}
-    live = LiveLookSource(perception, _frame_root(config)) if perception is not None else None
+    live = LiveLookSource(perception) if perception is not None else None
     timing_source = "live" if live is not None else "table"
 
     report: dict = {

@@ -40,6 +40,8 @@ from models.look_table import LookTable
 from models.paths import RUNS_DIR
 
 PPO_AGENTS = ("proposed", "model_free")
+DEFAULT_POLICY_ROOT = RUNS_DIR / "demo" / "ppo"
+"""Default policy folders: DEFAULT_POLICY_ROOT / agent name."""
 CHECKPOINT_PATTERN = re.compile(r"ppo_(\d+)\.zip$")
 
 
@@ -49,7 +51,7 @@ class TrainConfig:
 
     agent: str = "proposed"
     """``proposed`` (belief state + information reward) or ``model_free`` (latest posterior only)."""
-    out_dir: Path = RUNS_DIR / "demo" / "ppo" / "proposed"
+    out_dir: Path = DEFAULT_POLICY_ROOT / "proposed"
     """Policy folder (checkpoints, final policy, curve, config)."""
     cnn_dir: Path = RUNS_DIR / "demo" / "cnn"
     """CNN run whose cached look table feeds the env."""

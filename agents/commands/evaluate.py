@@ -1,0 +1,49 @@
+"""``active-fls evaluate``: every agent on the same test episodes, clean and perturbed; report."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from agents.commands.common import add_cnn_dir, add_data_dir
+from agents.evaluation import CONDITIONS, EvaluateConfig, evaluate
+
+
+def _policy(value: str) -> tuple[str, Path]:
+    name, sep, folder = value.partition("=")
+    if not sep or not name or not folder:
+        raise argparse.ArgumentTypeError(f"expected NAME=DIR, got {value!r}")
+    return name, Path(folder)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    d = EvaluateConfig()
+    parser = subparsers.add_parser("evaluate", help="compare viewpoint agents on the test sectors",
+                                   description=__doc__.splitlines()[0])
+    parser.add_argument("--agents", default=",".join(d.agents), help="comma-separated agent names")
+    parser.add_argument("--episodes", type=int, default=d.episodes, help="test episodes per condition")
+    parser.add_argument("--out", type=Path, default=d.out_dir, help="report folder")
+    add_cnn_dir(parser)
+    add_data_dir(parser)
+    parser.add_argument("--policy", type=_policy, action="append", default=[], metavar="NAME=DIR",
+                        help="trained policy folder of an agent (default runs/demo/ppo/NAME for proposed and "
+                             "model_free); a new NAME adds an ablation row, e.g. proposed_no_info=DIR")
+    parser.add_argument("--seed", type=int, default=d.seed)
+    parser.add_argument("--conditions", default=",".join(d.conditions), help=f"subset of {','.join(CONDITIONS)}")
+    parser.add_argument("--stop-confidence", type=float, default=d.stop_confidence,
+                        help="confidence stop of random, sweep and greedy_eig")
+    parser.add_argument("--live-timing-episodes", type=int, default=d.live_timing_episodes,
+                        help="episodes per agent timed live with the CNN (0: table timing)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = EvaluateConfig(
+        agents=tuple(a for a in args.agents.split(",") if a), out_dir=args.out, episodes=args.episodes,
+        seed=args.seed, cnn_dir=args.cnn, data_dir=args.data_dir, policy_dirs=tuple(args.policy),
+        conditions=tuple(c for c in args.conditions.split(",") if c), stop_confidence=args.stop_confidence,
+        live_timing_episodes=args.live_timing_episodes)
+    evaluate(config)
+    print((Path(args.out) / "report.md").read_text())
+    print(f"report: {Path(args.out) / 'report.json'}, {Path(args.out) / 'report.md'} and plots in {args.out}")
+    return 0

@@ -1,0 +1,77 @@
+"""``active-fls train-policy``: train (or resume) a PPO viewpoint policy; ``bench env``: env speed."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agents.commands.common import add_cnn_dir, add_data_dir
+from agents.ppo import DEFAULT_POLICY_ROOT, PPO_AGENTS, TrainConfig, make_env, measure_env_steps_per_s, train_policy
+from models.paths import RUNS_DIR
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    defaults = TrainConfig()
+    parser = subparsers.add_parser("train-policy", help="train a PPO viewpoint policy on the train sectors",
+                                   description=__doc__.splitlines()[0])
+    parser.add_argument("--agent", choices=PPO_AGENTS, default=defaults.agent)
+    parser.add_argument("--out", type=Path, default=None,
+                        help=f"policy folder (default: {DEFAULT_POLICY_ROOT.relative_to(RUNS_DIR.parent)}/AGENT); "
+                             "resumes from its latest checkpoint")
+    add_cnn_dir(parser)
+    add_data_dir(parser)
+    parser.add_argument("--timesteps", type=int, default=defaults.timesteps, help="total env steps")
+    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--perturbed", action="store_true",
+                        help="mix perturbed episodes (occlusion + jitter draws) into training, half of them")
+    parser.add_argument("--no-orientation", action="store_true", help="ablation: drop the cos/sin aspect features")
+    parser.add_argument("--no-info-reward", action="store_true", help="ablation: drop the entropy-reduction reward")
+    parser.add_argument("--n-envs", type=int, default=defaults.n_envs)
+    parser.add_argument("--checkpoint-every", type=int, default=defaults.checkpoint_every, help="env steps")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = TrainConfig(
+        agent=args.agent, out_dir=args.out or DEFAULT_POLICY_ROOT / args.agent, cnn_dir=args.cnn,
+        data_dir=args.data_dir, timesteps=args.timesteps, seed=args.seed,
+        perturbed_probability=0.5 if args.perturbed else 0.0, orientation_features=not args.no_orientation,
+        info_reward=not args.no_info_reward, n_envs=args.n_envs, checkpoint_every=args.checkpoint_every)
+    out_dir = train_policy(config)
+    summary = json.loads((out_dir / "config.json").read_text())
+    ppo_speed = summary["ppo_steps_per_s"]
+    print(f"policy: {out_dir / 'policy.zip'} ({summary['timesteps_done']} steps, run {summary['run_name']})")
+    print(f"env alone: {summary['env_steps_per_s']:.0f} steps/s; PPO training: "
+          f"{'n/a (already trained)' if ppo_speed is None else f'{ppo_speed:.0f} steps/s'}")
+    print(f"curve: {out_dir / 'training_curve.png'}")
+    return 0
+
+
+def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
+    parser = bench_subparsers.add_parser("env", help="env steps per second (look table, random allowed actions)")
+    add_cnn_dir(parser)
+    add_data_dir(parser)
+    parser.add_argument("--steps", type=int, default=50_000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--synthetic", action="store_true", help="use a synthetic 17-class table (no CNN needed)")
+    parser.set_defaults(func=run_bench)
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    if args.synthetic:
+        from models.look_table import synthetic_look_table
+
+        table = synthetic_look_table(np.random.default_rng(args.seed), num_classes=17, sequences_per_class=3)
+    else:
+        from models.look_table_builder import load_or_build_look_table
+
+        table = load_or_build_look_table(args.cnn, data_dir=args.data_dir, progress=True)
+    start = time.perf_counter()
+    rate = measure_env_steps_per_s(make_env(table, TrainConfig()), args.steps, args.seed)
+    print(f"env: {rate:.0f} steps/s over {args.steps} steps ({time.perf_counter() - start:.1f} s wall, "
+          f"table {table.key})")
+    return 0
