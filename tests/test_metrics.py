@@ -1,0 +1,74 @@
+"""Metrics on hand-made episode logs."""
+
+import numpy as np
+import pytest
+
+from agents.metrics import (EpisodeLog, accuracy_by_observations, expected_calibration_error, steps_to_threshold,
+                            summarize, wilson_interval)
+
+
+def log(label, predictions, confidence=0.9, path=0.0, decisions=(0.01,)):
+    beliefs = np.full((len(predictions), 2), 1 - confidence)
+    beliefs[:, 0] = confidence
+    return EpisodeLog(label=label, predictions=tuple(predictions), viewpoints=tuple(range(len(predictions))),
+                      beliefs=beliefs, path_length_m=path, decision_ms=tuple(decisions), episode_ms=1.0)
+
+
+def test_accuracy_curve_keeps_a_stopped_episodes_decision():
+    logs = [
+        log(1, [1]),                 # stops after one look, right
+        log(1, [0, 1]),              # right from the second look on
+        log(0, [1, 1, 0]),           # right from the third
+        log(0, [1, 1, 1, 1, 1, 1, 1, 1]),  # never right
+    ]
+    curve = accuracy_by_observations(logs)
+    np.testing.assert_allclose(curve, [0.25, 0.5, 0.75, 0.75, 0.75, 0.75, 0.75, 0.75])
+
+
+@pytest.mark.parametrize("curve, expected", [
+    ([0.95, 0.97], 0.0),                      # first look already there
+    ([0.80, 0.90, 0.99], 1.0),                # exactly at one move
+    ([0.80, 0.85, 0.95, 0.99], 1.5),          # halfway between moves 1 and 2
+    ([0.50, 0.70, 0.82, 0.86, 0.88, 0.89, 0.895, 0.9], 7.0),
+    ([0.5, 0.6, 0.7, 0.8, 0.85, 0.86, 0.87, 0.89], None),  # never
+    ([0.80, 0.92, 0.85, 0.95], 1 - 1.0 + 10 / 12),  # first crossing counts
+])
+def test_steps_to_90(curve, expected):
+    result = steps_to_threshold(curve)
+    if expected is None:
+        assert result is None
+    else:
+        assert result == pytest.approx(expected)
+
+
+def test_wilson_interval():
+    lo, hi = wilson_interval(50, 100)
+    assert lo == pytest.approx(0.4038, abs=1e-4) and hi == pytest.approx(0.5962, abs=1e-4)
+    lo, hi = wilson_interval(10, 10)
+    assert hi == pytest.approx(1.0) and lo == pytest.approx(0.7225, abs=1e-4)
+    with pytest.raises(ValueError):
+        wilson_interval(0, 0)
+
+
+def test_expected_calibration_error():
+    assert expected_calibration_error([0.95, 0.95], [True, True]) == pytest.approx(0.05)
+    # two bins: (0.9 conf, 1/2 right) and (0.55 conf, 1/2 right), each half the episodes
+    ece = expected_calibration_error([0.9, 0.9, 0.55, 0.55], [True, False, True, False])
+    assert ece == pytest.approx(0.5 * 0.4 + 0.5 * 0.05)
+    assert expected_calibration_error([1.0], [True]) == 0.0  # confidence 1 falls in the top bin
+
+
+def test_summarize():
+    logs = [log(1, [1], path=0.0, decisions=(0.02,)), log(1, [0, 1], path=2.0, decisions=(0.01, 0.03)),
+            log(0, [1, 1, 0], path=4.0, decisions=(0.01, 0.01, 0.01)), log(0, [1] * 8, path=10.0)]
+    m = summarize(logs, step_ms=[1.0, 2.0, 3.0], episode_ms=[5.0, 7.0], timing_source="table")
+    assert m["final_accuracy"] == 0.75 and m["episodes"] == 4
+    assert m["steps_to_90"] is None
+    assert m["mean_observations"] == pytest.approx(14 / 4)
+    assert m["mean_path_length_m"] == pytest.approx(4.0)
+    assert m["decision_ms_median"] == pytest.approx(0.01)
+    assert m["step_ms_median"] == 2.0 and m["episode_ms_median"] == 6.0
+    assert len(m["accuracy_by_observations"]) == 8 and len(m["accuracy_by_observations_ci95"]) == 8
+    lo, hi = m["final_accuracy_ci95"]
+    assert lo < 0.75 < hi
+    assert 0.0 <= m["ece_final_belief"] <= 1.0
