@@ -1,0 +1,101 @@
+"""Builds and caches the look table (models/look_table.py) of a trained CNN over the real data.
+
+Which CNN answers for a frame: training-sector frames get the cross-fitted CNN of the other
+half-sector fold (it never saw them); test and guard frames get the deployed CNN. The cache file
+``<cnn_dir>/looks-<key>.npz`` is keyed by the checkpoint's bytes, the data manifest and the
+number of perturbed draws, so a retrained CNN or changed data never reuses a stale table.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from models import augment
+from models.calibration import softmax
+from models.cnn import build_model, load_checkpoint
+from models.look_table import LookTable, SequenceLooks
+from models.orientation import OrientationEstimator
+from models.paths import resolve_data_dir
+from models.preprocess import preprocess
+from models.splits import TRAIN, crossfit_fold, sector_partition
+from models.turntable import Task, TurntableDataset, read_gray
+
+DEFAULT_PERTURBED_DRAWS = 8
+PERTURBATION_SEED = 2024
+
+
+def _table_key(checkpoint: Path, manifest_hash: str, perturbed_draws: int) -> str:
+    digest = hashlib.sha256(checkpoint.read_bytes())
+    digest.update(f"{manifest_hash}|{perturbed_draws}|{PERTURBATION_SEED}".encode())
+    return digest.hexdigest()[:16]
+
+
+def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draws: int = DEFAULT_PERTURBED_DRAWS,
+                     progress: bool = True) -> LookTable:
+    checkpoint = Path(cnn_dir) / "cnn.pt"
+    payload = load_checkpoint(checkpoint)
+    if payload["train_config"]["split"] != "sector" or len(payload["crossfit_state_dicts"]) != 2:
+        raise ValueError(f"{checkpoint}: the look table needs a CNN trained with --split sector (cross-fitted)")
+    task = Task(payload["train_config"]["grouping"], payload["train_config"]["crop"])
+    dataset = TurntableDataset.open(resolve_data_dir(data_dir), task)
+    if list(dataset.class_names) != payload["class_names"]:
+        raise ValueError(f"{checkpoint}: class names differ from the dataset's ({dataset.class_names})")
+    manifest_hash = dataset.manifest_hash()
+    if manifest_hash != payload["data_manifest_hash"]:
+        raise ValueError(f"{checkpoint}: trained on other data (manifest {payload['data_manifest_hash']}, "
+                         f"now {manifest_hash})")
+    deployed = build_model(payload["cnn_config"], payload["state_dict"])
+    folds = [build_model(payload["cnn_config"], s) for s in payload["crossfit_state_dicts"]]
+    temperature = payload["temperature"]
+    orientation = OrientationEstimator()
+    sequences = []
+    torch.set_num_threads(1)
+    for s, (sequence_id, frames) in enumerate(tqdm(dataset.sequences.items(), desc="look table", disable=not progress)):
+        azimuth = np.array([f.azimuth_deg for f in frames])
+        partition = sector_partition(azimuth)
+        fold = crossfit_fold(azimuth)
+        views = np.zeros((len(frames), 1 + perturbed_draws, 64, 64), dtype=np.float32)
+        for i, frame in enumerate(frames):
+            clean = preprocess(read_gray(frame.path))
+            rng = np.random.default_rng([PERTURBATION_SEED, s, i])
+            views[i, 0] = clean
+            for d in range(perturbed_draws):
+                views[i, 1 + d] = augment.perturb(clean, rng)
+        # A training frame of fold f was held out by the CNN fitted on the other fold, i.e.
+        # crossfit model f (models/train_cnn.py trains model f on fold != f).
+        model_of_frame = np.where(partition == TRAIN, fold, -1)
+        logits = np.zeros((len(frames), 1 + perturbed_draws, len(dataset.class_names)))
+        with torch.inference_mode():
+            for m, model in ((-1, deployed), (0, folds[0]), (1, folds[1])):
+                sel = np.flatnonzero(model_of_frame == m)
+                if sel.size:
+                    batch = torch.from_numpy(views[sel].reshape(-1, 1, 64, 64))
+                    logits[sel] = model(batch).numpy().reshape(sel.size, 1 + perturbed_draws, -1)
+        orientation_deg = np.array([[orientation(v) for v in per_frame] for per_frame in views])
+        sequences.append(SequenceLooks(
+            sequence_id=sequence_id, label=dataset.label(frames[0]), azimuth_deg=azimuth, partition=partition,
+            posterior=softmax(logits, temperature), orientation_deg=orientation_deg,
+            frame_paths=tuple(str(f.path) for f in frames)))
+    return LookTable(tuple(dataset.class_names), np.asarray(payload["class_prior"]),
+                     np.asarray(payload["heldout_confusion"]), tuple(sequences),
+                     _table_key(checkpoint, manifest_hash, perturbed_draws))
+
+
+def load_or_build_look_table(cnn_dir: Path, data_dir: Path | None = None,
+                             perturbed_draws: int = DEFAULT_PERTURBED_DRAWS, progress: bool = True) -> LookTable:
+    """The cached table of this checkpoint and data, built (and cached atomically) when missing."""
+    cnn_dir = Path(cnn_dir)
+    checkpoint = cnn_dir / "cnn.pt"
+    payload = load_checkpoint(checkpoint)
+    key = _table_key(checkpoint, payload["data_manifest_hash"], perturbed_draws)
+    cache = cnn_dir / f"looks-{key}.npz"
+    if cache.is_file():
+        return LookTable.load(cache)
+    table = build_look_table(cnn_dir, data_dir, perturbed_draws, progress)
+    table.save(cache)
+    return table

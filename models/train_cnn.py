@@ -1,0 +1,357 @@
+"""Training, cross-fitting, calibration and the report of the CNN observation model.
+
+Under the ``sector`` split the training sectors are cross-fitted (models/splits.py): a CNN is
+fitted on each half-sector fold and predicts the other, which gives (a) early stopping, (b)
+held-out logits at test-like angular distances for the temperature and the confusion matrix,
+and (c) out-of-fold posteriors for PPO training beliefs (models/look_table_builder.py). The
+deployed CNN is then fitted on all training frames for the mean best epoch count of the folds.
+Test frames are touched once, for the report.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from models import augment
+from models.calibration import expected_calibration_error, fit_temperature, nll, softmax
+from models.cnn import CNNConfig, SonarCNN, config_dict, save_checkpoint
+from models.preprocess import INPUT_SIZE, preprocess
+from models.splits import DROPPED, SPLITS, TEST, TRAIN, VAL, crossfit_fold, random_frame_partition, sector_partition
+from models.turntable import Task, TurntableDataset, read_gray
+
+EVAL_SEED = 12345
+"""Seed of the fixed perturbation and re-crop draws used in the report (not tuned)."""
+
+
+@dataclass(frozen=True)
+class CNNTrainConfig:
+    """One CNN training job."""
+
+    split: str = "sector"
+    """``sector`` (leak-free, default) or ``random_frames_leaky`` (legacy, leaks)."""
+    grouping: str = "objects17"
+    """Label set: objects17, objects18, classes12 or materials6."""
+    crop: str = "object"
+    """Dataset crop: ``object`` or ``platform``."""
+    width: int = 24
+    """Channels of the first conv block (then 2w, 4w, 4w)."""
+    dropout: float = 0.3
+    max_epochs: int = 40
+    """Epoch budget of the cosine schedule; early stopping usually ends sooner."""
+    patience: int = 8
+    """Epochs without validation improvement before stopping."""
+    batch_size: int = 64
+    learning_rate: float = 3e-3
+    weight_decay: float = 5e-4
+    perturb_probability: float = 0.5
+    """Share of training images that get the GUIDE's perturbation (occlusion + jitter)."""
+    recrop_probability: float = 0.8
+    """Share of training images randomly re-cropped (removes the crop size/aspect cue)."""
+    hflip: bool = True
+    """Mirror across the bearing axis (a mirrored target is a plausible target)."""
+    seed: int = 0
+    threads: int = 2
+    frames_per_sequence: int | None = None
+    """Keep only every k-th frame so that this many remain per sequence (smoke tests)."""
+
+    def __post_init__(self) -> None:
+        if self.split not in SPLITS:
+            raise ValueError(f"unknown split {self.split!r}; choose one of {SPLITS}")
+        Task(self.grouping, self.crop)  # validates both
+        for name in ("width", "max_epochs", "batch_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+
+@dataclass
+class FrameSet:
+    """Raw images and metadata of every frame of a task, in dataset order."""
+
+    images: list[np.ndarray]
+    labels: np.ndarray
+    azimuth_deg: np.ndarray
+    sequence: np.ndarray  # sequence index per frame
+    partition: np.ndarray
+    fold: np.ndarray
+    paths: list[str] = field(default_factory=list)
+
+
+def load_frames(dataset: TurntableDataset, split: str, seed: int, frames_per_sequence: int | None = None) -> FrameSet:
+    images, labels, azimuth, sequence, paths = [], [], [], [], []
+    for s, frames in enumerate(tqdm(list(dataset.sequences.values()), desc="reading sequences", leave=False)):
+        if frames_per_sequence:
+            frames = frames[:: max(1, len(frames) // frames_per_sequence)]
+        for frame in frames:
+            images.append(read_gray(frame.path))
+            labels.append(dataset.label(frame))
+            azimuth.append(frame.azimuth_deg)
+            sequence.append(s)
+            paths.append(str(frame.path))
+    azimuth = np.array(azimuth)
+    if split == "sector":
+        partition = sector_partition(azimuth)
+    else:
+        partition = random_frame_partition(len(images), np.random.default_rng(seed))
+    return FrameSet(images, np.array(labels), azimuth, np.array(sequence), partition, crossfit_fold(azimuth), paths)
+
+
+def _train_view(image: np.ndarray, config: CNNTrainConfig, rng: np.random.Generator) -> np.ndarray:
+    if rng.random() < config.recrop_probability:
+        image = augment.recrop(image, rng, centred=False)
+    x = preprocess(image)
+    if config.hflip and rng.random() < 0.5:
+        x = x[:, ::-1]
+    x = x * rng.uniform(0.8, 1.25) + rng.normal(0.0, 0.05, x.shape)
+    if rng.random() < config.perturb_probability:
+        x = augment.perturb(x.astype(np.float32), rng)
+    return np.ascontiguousarray(x, dtype=np.float32)
+
+
+def _to_tensor(batch: list[np.ndarray]) -> torch.Tensor:
+    return torch.from_numpy(np.stack(batch)[:, None])
+
+
+def predict_logits(model: SonarCNN, images: list[np.ndarray], batch_size: int = 256) -> np.ndarray:
+    """Logits for already-preprocessed (64 x 64) images."""
+    model.eval()
+    out = []
+    with torch.inference_mode():
+        for i in range(0, len(images), batch_size):
+            out.append(model(_to_tensor(images[i:i + batch_size])).numpy())
+    return np.concatenate(out) if out else np.zeros((0, model.config.num_classes))
+
+
+@dataclass
+class FitResult:
+    model: SonarCNN
+    best_epoch: int
+    history: list[dict]
+
+
+def fit(frames: FrameSet, train_idx: np.ndarray, val_idx: np.ndarray | None, num_classes: int,
+        config: CNNTrainConfig, seed: int, epochs: int | None = None, desc: str = "cnn") -> FitResult:
+    """Train on ``train_idx``; with ``val_idx``, early-stop on validation accuracy (then NLL)
+    and return the best epoch's weights; without, train exactly ``epochs`` epochs."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    model = SonarCNN(CNNConfig(num_classes, config.width, config.dropout, INPUT_SIZE))
+    optimiser = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    budget = epochs if epochs is not None else config.max_epochs
+    steps_per_epoch = int(np.ceil(len(train_idx) / config.batch_size))
+    schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, config.learning_rate, total_steps=budget * steps_per_epoch)
+    val_images = [preprocess(frames.images[i]) for i in val_idx] if val_idx is not None else []
+    best = (-1.0, np.inf)
+    best_state, best_epoch, history, stale = None, budget, [], 0
+    bar = tqdm(range(1, budget + 1), desc=desc, leave=False)
+    for epoch in bar:
+        model.train()
+        order = rng.permutation(train_idx)
+        total = 0.0
+        for start in range(0, len(order), config.batch_size):
+            batch = order[start:start + config.batch_size]
+            x = _to_tensor([_train_view(frames.images[i], config, rng) for i in batch])
+            loss = F.cross_entropy(model(x), torch.from_numpy(frames.labels[batch]))
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            schedule.step()
+            total += loss.item() * len(batch)
+        record = {"epoch": epoch, "train_loss": total / len(order)}
+        if val_idx is not None:
+            probabilities = softmax(predict_logits(model, val_images))
+            labels = frames.labels[val_idx]
+            record["val_accuracy"] = float((probabilities.argmax(1) == labels).mean())
+            record["val_nll"] = nll(probabilities, labels)
+            score = (record["val_accuracy"], record["val_nll"])
+            if score[0] > best[0] or (score[0] == best[0] and score[1] < best[1]):
+                best, best_epoch, stale = score, epoch, 0
+                best_state = {k: v.clone() for k, v in model.state_dict().items()}
+            else:
+                stale += 1
+            bar.set_postfix(val_acc=f"{record['val_accuracy']:.3f}", best=best_epoch)
+        history.append(record)
+        if val_idx is not None and stale >= config.patience:
+            break
+    if best_state is not None:
+        model.load_state_dict(best_state)
+    return FitResult(model.eval(), best_epoch, history)
+
+
+def _size_shortcut_accuracy(frames: FrameSet, train_idx: np.ndarray, test_idx: np.ndarray) -> float:
+    """1-nearest-neighbour on (crop height, crop width) alone: how much the crop size gives away."""
+    sizes = np.array([im.shape for im in frames.images], dtype=np.float64)
+    distances = ((sizes[test_idx, None, :] - sizes[None, train_idx, :]) ** 2).sum(-1)
+    predicted = frames.labels[train_idx][distances.argmin(1)]
+    return float((predicted == frames.labels[test_idx]).mean())
+
+
+def _nearest_training_distance(frames: FrameSet, query: np.ndarray, pool: np.ndarray) -> np.ndarray:
+    """Angular distance (deg) from each query frame to the nearest pool frame of its sequence."""
+    out = np.full(len(query), np.nan)
+    for k, i in enumerate(query):
+        same = pool[frames.sequence[pool] == frames.sequence[i]]
+        if same.size:
+            d = np.abs(frames.azimuth_deg[same] - frames.azimuth_deg[i]) % 360.0
+            out[k] = np.minimum(d, 360.0 - d).min()
+    return out
+
+
+def _confusion(labels: np.ndarray, predicted: np.ndarray, num_classes: int) -> np.ndarray:
+    matrix = np.zeros((num_classes, num_classes), dtype=np.int64)
+    np.add.at(matrix, (labels, predicted), 1)
+    return matrix
+
+
+def _row_normalise(counts: np.ndarray, smoothing: float = 0.5) -> np.ndarray:
+    """P(predicted z | true x) with additive smoothing so no outcome is impossible."""
+    smoothed = counts + smoothing
+    return smoothed / smoothed.sum(axis=1, keepdims=True)
+
+
+def _evaluation_views(frames: FrameSet, idx: np.ndarray, kind: str) -> list[np.ndarray]:
+    """Preprocessed test images: clean, perturbed (GUIDE condition) or re-cropped (fixed seed)."""
+    views = []
+    for i in idx:
+        rng = np.random.default_rng([EVAL_SEED, int(i)])
+        if kind == "clean":
+            views.append(preprocess(frames.images[i]))
+        elif kind == "perturbed":
+            views.append(augment.perturb(preprocess(frames.images[i]), rng))
+        elif kind == "recropped":
+            views.append(preprocess(augment.recrop(frames.images[i], rng, centred=True)))
+        else:
+            raise ValueError(kind)
+    return views
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    with os.fdopen(fd, "w") as handle:
+        handle.write(text)
+    os.replace(tmp, path)
+
+
+def train_cnn(config: CNNTrainConfig, data_dir: Path, out_dir: Path) -> dict:
+    """Train, calibrate and evaluate; write ``out_dir/cnn.pt`` and ``out_dir/cnn_report.json``."""
+    started = time.perf_counter()
+    torch.set_num_threads(config.threads)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    dataset = TurntableDataset.open(data_dir, Task(config.grouping, config.crop))
+    frames = load_frames(dataset, config.split, config.seed, config.frames_per_sequence)
+    num_classes = len(dataset.class_names)
+    train_idx = np.flatnonzero(frames.partition == TRAIN)
+    test_idx = np.flatnonzero(frames.partition == TEST)
+    crossfit_states, heldout = [], {"idx": [], "logits": [], "logits_perturbed": []}
+
+    if config.split == "sector":
+        best_epochs = []
+        for fold in (0, 1):
+            fit_idx = train_idx[frames.fold[train_idx] != fold]
+            held_idx = train_idx[frames.fold[train_idx] == fold]
+            result = fit(frames, fit_idx, held_idx, num_classes, config, config.seed * 10 + fold, desc=f"cross-fit {fold}")
+            best_epochs.append(result.best_epoch)
+            crossfit_states.append(result.model.state_dict())
+            heldout["idx"].append(held_idx)
+            heldout["logits"].append(predict_logits(result.model, _evaluation_views(frames, held_idx, "clean")))
+            heldout["logits_perturbed"].append(predict_logits(result.model, _evaluation_views(frames, held_idx, "perturbed")))
+        final_epochs = int(round(np.mean(best_epochs)))
+        final = fit(frames, train_idx, None, num_classes, config, config.seed * 10 + 7, epochs=final_epochs, desc="deployed cnn")
+        heldout_idx = np.concatenate(heldout["idx"])
+        heldout_logits = np.concatenate(heldout["logits"])
+        heldout_logits_perturbed = np.concatenate(heldout["logits_perturbed"])
+        heldout_distance = np.concatenate([
+            _nearest_training_distance(frames, held, train_idx[frames.fold[train_idx] != fold])
+            for fold, held in enumerate(heldout["idx"])])
+    else:
+        val_idx = np.flatnonzero(frames.partition == VAL)
+        final = fit(frames, train_idx, val_idx, num_classes, config, config.seed * 10 + 7, desc="cnn")
+        final_epochs = final.best_epoch
+        heldout_idx = val_idx
+        heldout_logits = predict_logits(final.model, _evaluation_views(frames, val_idx, "clean"))
+        heldout_logits_perturbed = predict_logits(final.model, _evaluation_views(frames, val_idx, "perturbed"))
+        heldout_distance = _nearest_training_distance(frames, val_idx, train_idx)
+
+    # One temperature for both conditions: at deployment a look's perturbation is unknown.
+    heldout_labels = frames.labels[heldout_idx]
+    temperature = fit_temperature(np.concatenate([heldout_logits, heldout_logits_perturbed]),
+                                  np.concatenate([heldout_labels, heldout_labels]))
+    heldout_predicted = softmax(heldout_logits).argmax(1)
+    heldout_confusion = _row_normalise(_confusion(heldout_labels, heldout_predicted, num_classes))
+    heldout_confusion_perturbed = _row_normalise(
+        _confusion(heldout_labels, softmax(heldout_logits_perturbed).argmax(1), num_classes))
+    class_prior = np.bincount(frames.labels[train_idx], minlength=num_classes) / len(train_idx)
+
+    test_labels = frames.labels[test_idx]
+    logits = {kind: predict_logits(final.model, _evaluation_views(frames, test_idx, kind))
+              for kind in ("clean", "perturbed", "recropped")}
+    raw = softmax(logits["clean"])
+    calibrated = {kind: softmax(v, temperature) for kind, v in logits.items()}
+    accuracy = {kind: float((p.argmax(1) == test_labels).mean()) for kind, p in calibrated.items()}
+    confusion = _confusion(test_labels, calibrated["clean"].argmax(1), num_classes)
+    per_class = {name: float(confusion[c, c] / max(1, confusion[c].sum())) for c, name in enumerate(dataset.class_names)}
+    test_distance = _nearest_training_distance(frames, test_idx, train_idx)
+    correct = calibrated["clean"].argmax(1) == test_labels
+    by_distance = {}
+    for lo, hi in ((0, 4), (4, 8), (8, 12), (12, 16), (16, 25), (25, 50)):
+        sel = (test_distance >= lo) & (test_distance < hi)
+        if sel.any():
+            by_distance[f"{lo}-{hi}"] = {"frames": int(sel.sum()), "accuracy": float(correct[sel].mean())}
+
+    manifest_hash = dataset.manifest_hash()
+    report = {
+        "split": config.split,
+        "split_leaks": config.split == "random_frames_leaky",
+        "task": {"grouping": config.grouping, "crop": config.crop, "classes": list(dataset.class_names)},
+        "frames": {"train": int(train_idx.size), "heldout": int(heldout_idx.size), "test": int(test_idx.size),
+                   "dropped": int((frames.partition == DROPPED).sum())},
+        "test_accuracy": accuracy["clean"],
+        "test_accuracy_perturbed": accuracy["perturbed"],
+        "test_accuracy_recropped": accuracy["recropped"],
+        "shortcut_size_only_accuracy": _size_shortcut_accuracy(frames, train_idx, test_idx),
+        "test_nll": nll(calibrated["clean"], test_labels),
+        "test_nll_perturbed": nll(calibrated["perturbed"], test_labels),
+        "ece_before": expected_calibration_error(raw, test_labels),
+        "ece_after": expected_calibration_error(calibrated["clean"], test_labels),
+        "ece_perturbed_before": expected_calibration_error(softmax(logits["perturbed"]), test_labels),
+        "ece_perturbed_after": expected_calibration_error(calibrated["perturbed"], test_labels),
+        "temperature": temperature,
+        "heldout_accuracy": float((heldout_predicted == heldout_labels).mean()),
+        "angular_distance_to_training_deg": {
+            "test_median": float(np.nanmedian(test_distance)),
+            "heldout_median": float(np.nanmedian(heldout_distance)),
+            "test_p10_p90": [float(v) for v in np.nanpercentile(test_distance, [10, 90])],
+            "heldout_p10_p90": [float(v) for v in np.nanpercentile(heldout_distance, [10, 90])],
+        },
+        "test_accuracy_by_distance_deg": by_distance,
+        "per_class_accuracy": per_class,
+        "confusion": confusion.tolist(),
+        "epochs": {"deployed": final_epochs, "history": final.history},
+        "config": asdict(config),
+        "data_manifest_hash": manifest_hash,
+        "train_seconds": round(time.perf_counter() - started, 1),
+    }
+    save_checkpoint(out_dir / "cnn.pt", {
+        "cnn_config": config_dict(final.model.config),
+        "state_dict": final.model.state_dict(),
+        "crossfit_state_dicts": crossfit_states,
+        "class_names": list(dataset.class_names),
+        "class_prior": class_prior,
+        "temperature": temperature,
+        "heldout_confusion": heldout_confusion,
+        "heldout_confusion_perturbed": heldout_confusion_perturbed,
+        "data_manifest_hash": manifest_hash,
+        "train_config": asdict(config),
+    })
+    _atomic_write_text(out_dir / "cnn_report.json", json.dumps(report, indent=2))
+    return report

@@ -1,0 +1,83 @@
+"""CNN smoke test on a tiny dataset the test writes: training, checkpoint, report, classify,
+look table."""
+
+import json
+
+import numpy as np
+import pytest
+
+from agents.cli import main
+from models.cnn import load_checkpoint
+from models.look_table_builder import load_or_build_look_table
+from models.perception import Perception
+from models.splits import TEST, TRAIN
+from models.train_cnn import CNNTrainConfig, train_cnn
+
+REPORT_KEYS = {"test_accuracy", "test_accuracy_perturbed", "test_accuracy_recropped", "shortcut_size_only_accuracy",
+               "test_nll", "ece_before", "ece_after", "temperature", "per_class_accuracy", "confusion"}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    from tests.conftest import write_fake_turntable
+
+    root = write_fake_turntable(tmp_path_factory.mktemp("data"))
+    out = tmp_path_factory.mktemp("cnn")
+    config = CNNTrainConfig(max_epochs=3, patience=2, width=8, threads=1, seed=0)
+    report = train_cnn(config, root, out)
+    return root, out, report
+
+
+def test_report_and_checkpoint(trained):
+    root, out, report = trained
+    assert REPORT_KEYS <= set(report)
+    on_disk = json.loads((out / "cnn_report.json").read_text())
+    assert on_disk["test_accuracy"] == report["test_accuracy"]
+    assert 0.0 <= report["test_accuracy"] <= 1.0 and report["temperature"] > 0
+    assert np.array(report["confusion"]).sum() == report["frames"]["test"]
+    payload = load_checkpoint(out / "cnn.pt")
+    assert payload["class_names"] == ["can", "valve", "wrench"]
+    assert len(payload["crossfit_state_dicts"]) == 2
+    assert np.allclose(np.asarray(payload["heldout_confusion"]).sum(1), 1.0)
+    assert not list(out.glob("*.tmp"))
+
+
+def test_perception_observe(trained):
+    root, out, _ = trained
+    perception = Perception.load(out / "cnn.pt")
+    image = (np.random.default_rng(0).rayleigh(10, (70, 80))).astype(np.uint8)
+    observation = perception.observe(image)
+    assert observation.posterior.shape == (3,) and np.isclose(observation.posterior.sum(), 1.0)
+    assert 0.0 <= observation.orientation_deg < 180.0
+    with pytest.raises(ValueError, match="rng"):
+        perception.observe(image, perturbed=True)
+
+
+def test_classify_reports_bad_images_and_keeps_going(trained, capsys, tmp_path):
+    root, out, _ = trained
+    good = root / "can" / "object-sideways-frame-000.png"
+    bad = tmp_path / "broken.png"
+    bad.write_bytes(b"not a png")
+    code = main(["classify", "--checkpoint", str(out / "cnn.pt"), str(bad), str(good)])
+    captured = capsys.readouterr()
+    assert code == 1
+    assert "broken.png" in captured.err
+    line = json.loads(captured.out.strip().splitlines()[-1])
+    assert line["image"] == str(good) and set(line["posterior"]) == {"can", "valve", "wrench"}
+
+
+def test_missing_checkpoint_is_a_clear_error(tmp_path, capsys):
+    assert main(["classify", "--checkpoint", str(tmp_path / "none.pt"), "x.png"]) == 2
+    assert "CNN checkpoint not found" in capsys.readouterr().err
+
+
+def test_look_table_is_cached_and_out_of_fold(trained):
+    root, out, _ = trained
+    table = load_or_build_look_table(out, root, perturbed_draws=2, progress=False)
+    assert len(list(out.glob("looks-*.npz"))) == 1
+    again = load_or_build_look_table(out, root, perturbed_draws=2, progress=False)
+    assert again.key == table.key
+    seq = table.sequences[0]
+    assert seq.posterior.shape[1:] == (3, 3) and np.allclose(seq.posterior.sum(-1), 1.0)
+    assert (seq.partition == TRAIN).any() and (seq.partition == TEST).any()
+    assert np.all((seq.orientation_deg >= 0) & (seq.orientation_deg < 180))

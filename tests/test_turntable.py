@@ -1,0 +1,59 @@
+import numpy as np
+import pytest
+
+from models.turntable import DatasetError, Task, TurntableDataset, label_of, read_gray, scan_sequences, OBJECTS, GROUPINGS
+
+
+def test_reader_discovers_sequences_and_azimuth(fake_turntable):
+    dataset = TurntableDataset.open(fake_turntable)
+    assert dataset.class_names == ("can", "valve", "wrench")
+    frames = dataset.sequences["can/object-sideways"]
+    assert len(frames) == 48
+    assert frames[0].azimuth_deg == 0.0
+    assert frames[12].azimuth_deg == pytest.approx(90.0)
+
+
+def test_gap_in_frame_numbers_names_the_sequence(fake_turntable):
+    (fake_turntable / "can" / "object-sideways-frame-007.png").unlink()
+    with pytest.raises(DatasetError, match=r"can.*gap in frame numbers.*007"):
+        scan_sequences(fake_turntable)
+
+
+def test_missing_folder_is_named(tmp_path):
+    with pytest.raises(DatasetError, match="does not exist"):
+        scan_sequences(tmp_path / "nowhere")
+
+
+def test_bad_file_name_is_named(fake_turntable):
+    (fake_turntable / "can" / "oops.png").write_bytes(b"")
+    with pytest.raises(DatasetError, match="oops.png"):
+        scan_sequences(fake_turntable)
+
+
+def test_empty_and_corrupt_png(fake_turntable):
+    empty = fake_turntable / "can" / "object-sideways-frame-003.png"
+    empty.write_bytes(b"")
+    with pytest.raises(DatasetError, match=r"frame-003.png: image file is empty"):
+        read_gray(empty)
+    corrupt = fake_turntable / "can" / "object-sideways-frame-004.png"
+    corrupt.write_bytes(b"\x89PNG not really")
+    with pytest.raises(DatasetError, match=r"frame-004.png: not a readable image"):
+        read_gray(corrupt)
+
+
+def test_groupings_cover_every_object():
+    for grouping in GROUPINGS:
+        labels = {label_of(name, grouping) for name in OBJECTS}
+        expected = {"objects17": 18, "objects18": 18, "classes12": 12, "materials6": 6}[grouping]
+        assert len(labels) == expected
+    assert not Task("objects17").includes("rotating-platform")
+    assert Task("objects18").includes("rotating-platform")
+
+
+def test_manifest_hash_changes_with_content(fake_turntable):
+    before = TurntableDataset.open(fake_turntable).manifest_hash()
+    path = fake_turntable / "can" / "object-sideways-frame-000.png"
+    data = bytearray(path.read_bytes())
+    data[-20] ^= 1
+    path.write_bytes(bytes(data))
+    assert TurntableDataset.open(fake_turntable).manifest_hash() != before
