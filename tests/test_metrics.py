@@ -31,7 +31,7 @@ def test_accuracy_curve_keeps_a_stopped_episodes_decision():
     ([0.80, 0.85, 0.95, 0.99], 1.5),          # halfway between moves 1 and 2
     ([0.50, 0.70, 0.82, 0.86, 0.88, 0.89, 0.895, 0.9], 7.0),
     ([0.5, 0.6, 0.7, 0.8, 0.85, 0.86, 0.87, 0.89], None),  # never
-    ([0.80, 0.92, 0.85, 0.95], 1 - 1.0 + 10 / 12),  # first crossing counts
+    ([0.80, 0.92, 0.85, 0.95], 0.10 / 0.12),  # the first crossing counts
 ])
 def test_steps_to_90(curve, expected):
     result = steps_to_threshold(curve)

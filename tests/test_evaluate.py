@@ -1,0 +1,117 @@
+"""Evaluation smoke run on a synthetic table: the report's shape, shared episodes, live timing."""
+
+import argparse
+import json
+from dataclasses import replace
+from pathlib import Path
+from types import SimpleNamespace
+
+import cv2
+import numpy as np
+import pytest
+
+from agents.commands import evaluate as evaluate_command
+from agents.env import ActiveFLSEnv
+from agents.evaluation import DEFAULT_AGENTS, EvaluateConfig, draw_episodes, evaluate, run_episode
+from agents.policies import AgentContext, make_agent
+from agents.ppo import TrainConfig, train_policy
+from models.look_table import synthetic_look_table
+
+METRIC_KEYS = {"final_accuracy", "accuracy_by_observations", "steps_to_90", "mean_observations",
+               "mean_path_length_m", "decision_ms_median", "step_ms_median", "episode_ms_median",
+               "final_accuracy_ci95", "accuracy_by_observations_ci95", "ece_final_belief"}
+
+
+class FakePerception:
+    """Stands in for models.perception.Perception: a posterior from the image's mean."""
+
+    def __init__(self, num_classes):
+        self.num_classes = num_classes
+        self.calls = 0
+
+    def observe(self, image, rng=None, perturbed=False):
+        self.calls += 1
+        logits = np.linspace(0.0, 1.0, self.num_classes) * float(image.mean()) / 255.0
+        posterior = np.exp(logits) / np.exp(logits).sum()
+        return SimpleNamespace(posterior=posterior, orientation_deg=float(image.mean()) % 180.0)
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("evaluate")
+    table = synthetic_look_table(np.random.default_rng(2), num_classes=4, sequences_per_class=2)
+    image = root / "frame.png"
+    cv2.imwrite(str(image), np.random.default_rng(0).integers(0, 255, (32, 48), dtype=np.uint8))
+    table = replace(table, sequences=tuple(replace(s, frame_paths=(str(image),) * len(s.azimuth_deg))
+                                           for s in table.sequences))
+    policies = {}
+    for name, agent, changes in [("proposed", "proposed", {}), ("model_free", "model_free", {}),
+                                 ("proposed_no_info", "proposed", {"info_reward": False})]:
+        config = TrainConfig(agent=agent, out_dir=root / name, timesteps=128, n_envs=2, n_steps=64,
+                             batch_size=64, n_epochs=1, checkpoint_every=128, bench_steps=100, **changes)
+        policies[name] = train_policy(config, table=table)
+    return root, table, policies
+
+
+def test_evaluate_smoke(setup):
+    root, table, policies = setup
+    perception = FakePerception(table.num_classes)
+    config = EvaluateConfig(out_dir=root / "report", episodes=25, source="synthetic", live_timing_episodes=3,
+                            warmup_episodes=1, policy_dirs=tuple(policies.items()))
+    report = evaluate(config, table=table, perception=perception)
+    on_disk = json.loads((root / "report" / "report.json").read_text())
+    assert on_disk == json.loads(json.dumps(report))
+    assert report["protocol"]["split"] == "sector" and report["protocol"]["episodes"] == 25
+    assert report["protocol"]["source"] == "synthetic" and report["protocol"]["seed"] == 0
+    assert set(report["conditions"]) == {"clean", "perturbed"}
+    assert perception.calls > 0
+    for block in report["conditions"].values():
+        agents = block["agents"]
+        assert set(agents) == set(DEFAULT_AGENTS) | {"proposed_no_info"}
+        for metrics in agents.values():
+            assert METRIC_KEYS <= set(metrics)
+            assert len(metrics["accuracy_by_observations"]) == 8
+            assert metrics["timing_source"] == "live"
+            assert 1 <= metrics["mean_observations"] <= 8
+        # the same episodes: every agent's first look is the same frame and draw
+        first = {round(m["accuracy_by_observations"][0], 9) for m in agents.values()}
+        assert len(first) == 1
+        assert agents["all_views"]["mean_observations"] == 8
+    markdown = (root / "report" / "report.md").read_text()
+    assert "Table 1" in markdown and "Table 2" in markdown and "proposed_no_info" in markdown
+    for plot in ("accuracy_vs_looks.png", "trajectories.png", "timing.png"):
+        assert (root / "report" / plot).stat().st_size > 0
+
+
+def test_same_episodes_for_every_agent(setup):
+    _, table, policies = setup
+    specs = draw_episodes(table, 10, 1.0, np.random.default_rng(0))
+    assert specs == draw_episodes(table, 10, 1.0, np.random.default_rng(0))
+    assert all(min(s.draws) >= 1 for s in specs)
+    for name in ("sweep", "proposed"):
+        agent = make_agent(name, AgentContext(table=table, policy_dir=policies.get(name)))
+        env = ActiveFLSEnv(table, partition="test", **agent.env_options)
+        logs = [run_episode(env, agent, spec, seed)[0] for seed, spec in enumerate(specs)]
+        assert [log.viewpoints[0] for log in logs] == [s.start_viewpoint for s in specs]
+        again = [run_episode(env, agent, spec, seed)[0] for seed, spec in enumerate(specs)]
+        assert [log.predictions for log in logs] == [log.predictions for log in again]
+
+
+def test_evaluate_table_timing_without_perception(setup):
+    root, table, _ = setup
+    config = EvaluateConfig(agents=("random", "sweep"), out_dir=root / "table-only", episodes=10,
+                            conditions=("clean",), live_timing_episodes=0)
+    report = evaluate(config, table=table)
+    metrics = report["conditions"]["clean"]["agents"]["sweep"]
+    assert metrics["timing_source"] == "table" and metrics["step_ms_median"] > 0
+    assert "No ablation policies" in (root / "table-only" / "report.md").read_text()
+
+
+def test_cli_defaults():
+    parser = argparse.ArgumentParser()
+    evaluate_command.register(parser.add_subparsers())
+    args = parser.parse_args(["evaluate", "--policy", "proposed_no_info=/tmp/x", "--episodes", "7"])
+    assert args.agents.split(",") == list(DEFAULT_AGENTS) and args.episodes == 7
+    assert args.policy == [("proposed_no_info", Path("/tmp/x"))]
+    with pytest.raises(SystemExit):
+        parser.parse_args(["evaluate", "--policy", "no-equals-sign"])
