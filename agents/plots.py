@@ -93,7 +93,8 @@ def plot_timing(conditions: Mapping[str, Mapping[str, Mapping]], path: str | os.
 
 def plot_trajectories(samples: Sequence[tuple[str, EpisodeLog]], class_names: Sequence[str],
                       path: str | os.PathLike) -> None:
-    """Per sample: the viewpoint circle with the path taken, and the belief after each look."""
+    """Per sample: the viewpoint circle with the path taken (arcs, start starred, looks coloured
+    in order), and the belief after each look."""
     figure, axes = plt.subplots(len(samples), 2, figsize=(12, 4.2 * len(samples)), squeeze=False,
                                 gridspec_kw={"width_ratios": [1, 2.2]})
     angles = np.deg2rad(VIEWPOINT_SPACING_DEG * np.arange(NUM_VIEWPOINTS))
@@ -104,7 +105,11 @@ def plot_trajectories(samples: Sequence[tuple[str, EpisodeLog]], class_names: Se
         for k, a in enumerate(angles):
             circle.annotate(str(k), (1.15 * np.cos(a), 1.15 * np.sin(a)), ha="center", va="center")
         xs, ys = np.cos(angles[list(log.viewpoints)]), np.sin(angles[list(log.viewpoints)])
-        circle.plot(xs, ys, color="tab:blue", zorder=3)
+        for a, b in zip(log.viewpoints[:-1], log.viewpoints[1:]):
+            steps = (b - a) % NUM_VIEWPOINTS
+            steps = steps - NUM_VIEWPOINTS if steps > NUM_VIEWPOINTS // 2 else steps  # shortest way round
+            arc = angles[a] + np.linspace(0.0, np.deg2rad(steps * VIEWPOINT_SPACING_DEG), 30)
+            circle.plot(0.97 * np.cos(arc), 0.97 * np.sin(arc), color="tab:blue", zorder=3)
         circle.scatter(xs, ys, c=np.arange(len(xs)), cmap="viridis", zorder=4, s=60)
         circle.scatter([xs[0]], [ys[0]], marker="*", s=250, color="tab:red", zorder=5, label="start")
         circle.scatter([0], [0], marker="s", color="black")
