@@ -1,0 +1,272 @@
+"""The rendered view: a debris object seen from a viewpoint on a circle, as a sonar frame.
+
+Geometry of a look. The target's nominal position is the world origin (the turntable centre).
+The sonar head sits on a horizontal circle of radius ``distance_m`` around it, at azimuth
+``viewpoint_deg`` (viewpoint k of n is at 360 k / n degrees), and the UUV's nose points at the
+circle's centre. The sonar is pitched down by the scene's tilt; unless told otherwise its
+altitude puts the target's mid-height on the boresight. The object itself is turned by
+``yaw_deg`` and may lie off the centre by ``target_offset_m`` (per-episode jitter), so the aspect
+the sonar sees is ``viewpoint_deg - yaw_deg``.
+
+`SonarScene.sample_layout` draws the per-episode yaw, jitter and altitude change from a
+generator; `SonarScene.render` returns a `SonarFrame` (polar image, 8-bit image, labels, fan,
+metadata and the target's box in polar pixels). Each (target, on platform or not) gets its own
+compiled model, built on first use and kept.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+
+import numpy as np
+
+from sim.catalogue import PLATFORM_NAME, SAND_REFLECTIVITY, STANDING, debris_spec
+from sim.physics import SONAR_GEOM_GROUP, FlsPhysics
+from sim.raycast import SonarRayCaster
+from sonar_render import (
+    ImageBox,
+    SonarConfig,
+    fan_converter,
+    form_polar_image,
+    intensity_to_uint8,
+    label_box,
+)
+
+NUM_VIEWPOINTS = 8
+
+
+class SceneLabel(enum.IntEnum):
+    """What each cell of a frame's label image shows (0: no echo)."""
+
+    NO_ECHO = 0
+    SEAFLOOR = 1
+    PLATFORM = 2
+    TARGET = 3
+
+
+def viewpoint_angle_deg(index: int, num_viewpoints: int = NUM_VIEWPOINTS) -> float:
+    """Azimuth of viewpoint `index` on the circle: 360 / num_viewpoints degrees apart."""
+    if not 0 <= index < num_viewpoints:
+        raise ValueError(f"viewpoint index must lie in [0, {num_viewpoints}), got {index}")
+    return 360.0 * index / num_viewpoints
+
+
+@dataclasses.dataclass(frozen=True)
+class TargetLayout:
+    """Per-episode randomisation of a scene (drawn by `SonarScene.sample_layout`)."""
+
+    yaw_deg: float
+    target_offset_m: tuple[float, float]
+    altitude_change_m: float
+    """Added to the boresight altitude of every look in the episode."""
+
+
+@dataclasses.dataclass(frozen=True)
+class _TargetModel:
+    """One compiled scene holding a target (and maybe the platform), its caster and geom tables."""
+
+    physics: FlsPhysics
+    caster: SonarRayCaster
+    geom_reflectivity: np.ndarray
+    geom_labels: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class SonarFrame:
+    """One rendered look.
+
+    polar:       (range bins, beams) float32 relative intensity (row 0 nearest, column 0 port).
+    polar_u8:    the same, log-compressed to 8 bits by the config's display mapping.
+    labels:      (range bins, beams) uint8 `SceneLabel` per cell.
+    fan, fan_labels: the 8-bit image and the labels in Cartesian fan form.
+    target_box:  the target's cells in polar pixels (None if the target returned no echo).
+    meta:        JSON-ready description: object, pose, geometry, target range, config.
+    """
+
+    polar: np.ndarray
+    polar_u8: np.ndarray
+    labels: np.ndarray
+    fan: np.ndarray
+    fan_labels: np.ndarray
+    target_box: ImageBox | None
+    meta: dict
+
+
+class SonarScene:
+    """Renders sonar frames of the debris catalogue.
+
+    Args:
+        config: the sonar.
+        sonar_tilt_deg: downward pitch of the sonar head.
+        seafloor_reflectivity: backscatter of the sediment (0..1).
+        altitude_jitter_m: half-width of the uniform per-episode altitude change.
+        position_jitter_m: standard deviation of the per-episode target offset, per axis.
+    """
+
+    def __init__(
+        self,
+        config: SonarConfig,
+        *,
+        sonar_tilt_deg: float = 20.0,
+        seafloor_reflectivity: float = SAND_REFLECTIVITY,
+        altitude_jitter_m: float = 0.1,
+        position_jitter_m: float = 0.05,
+    ) -> None:
+        if not 0.0 <= seafloor_reflectivity <= 1.0:
+            raise ValueError(f"seafloor_reflectivity must lie in [0, 1], got {seafloor_reflectivity}")
+        if not 0.0 < sonar_tilt_deg < 90.0:
+            raise ValueError(f"sonar_tilt_deg must lie in (0, 90), got {sonar_tilt_deg}")
+        self.config = config
+        self.sonar_tilt_deg = float(sonar_tilt_deg)
+        self.seafloor_reflectivity = float(seafloor_reflectivity)
+        self.altitude_jitter_m = float(altitude_jitter_m)
+        self.position_jitter_m = float(position_jitter_m)
+        self.fan = fan_converter(config)
+        self._models: dict[tuple[str, bool], _TargetModel] = {}
+
+    def target_model(self, object_name: str, on_platform: bool) -> _TargetModel:
+        """The compiled scene for `object_name` (on the turntable or on the seafloor), cached."""
+        with_platform = on_platform and object_name != PLATFORM_NAME
+        key = (object_name, with_platform)
+        if key not in self._models:
+            names = [object_name, PLATFORM_NAME] if with_platform else [object_name]
+            physics = FlsPhysics(sonar_tilt_deg=self.sonar_tilt_deg, debris_names=names)
+            reflectivity = np.zeros(physics.model.ngeom)
+            labels = np.zeros(physics.model.ngeom, dtype=np.uint8)
+            reflectivity[physics.seafloor_geom_id] = self.seafloor_reflectivity
+            labels[physics.seafloor_geom_id] = SceneLabel.SEAFLOOR
+            for name in names:
+                geoms = physics.debris_geom_ids(name)
+                reflectivity[geoms] = debris_spec(name).reflectivity
+                labels[geoms] = SceneLabel.TARGET if name == object_name else SceneLabel.PLATFORM
+            caster = SonarRayCaster(
+                physics.model,
+                physics.data,
+                self.config,
+                geom_group=SONAR_GEOM_GROUP,
+                exclude_body_id=physics.uuv_body_id,
+            )
+            self._models[key] = _TargetModel(physics, caster, reflectivity, labels)
+        return self._models[key]
+
+    def sample_layout(self, rng: np.random.Generator) -> TargetLayout:
+        """Draw one episode's target yaw (uniform), offset (normal) and altitude change (uniform)."""
+        yaw_deg = float(rng.uniform(0.0, 360.0))
+        offset = rng.normal(0.0, self.position_jitter_m, size=2) if self.position_jitter_m > 0 else np.zeros(2)
+        altitude_change = float(rng.uniform(-self.altitude_jitter_m, self.altitude_jitter_m))
+        return TargetLayout(yaw_deg, (float(offset[0]), float(offset[1])), altitude_change)
+
+    def aim_height_m(self, object_name: str, pose: str, on_platform: bool) -> float:
+        """Height above the seafloor of the target's mid-height (on the platform if it is on one)."""
+        physics = self.target_model(object_name, on_platform).physics
+        return self._support_height_m(physics, object_name, on_platform) + 0.5 * physics.debris_height_m(
+            object_name, pose
+        )
+
+    def boresight_altitude_m(self, object_name: str, distance_m: float, pose: str, on_platform: bool) -> float:
+        """Sonar altitude that puts the target's mid-height on the boresight from `distance_m`."""
+        aim_height = self.aim_height_m(object_name, pose, on_platform)
+        return aim_height + distance_m * math.tan(math.radians(self.sonar_tilt_deg))
+
+    @staticmethod
+    def _support_height_m(physics: FlsPhysics, object_name: str, on_platform: bool) -> float:
+        if not on_platform or object_name == PLATFORM_NAME:
+            return 0.0
+        return physics.debris_height_m(PLATFORM_NAME, STANDING)
+
+    def place(
+        self,
+        object_name: str,
+        viewpoint_deg: float,
+        distance_m: float,
+        yaw_deg: float,
+        *,
+        pose: str = STANDING,
+        on_platform: bool = False,
+        target_offset_m: tuple[float, float] = (0.0, 0.0),
+        sonar_altitude_m: float | None = None,
+    ) -> dict:
+        """Set up the scene for one look; return its geometry as a JSON-ready dict."""
+        debris_spec(object_name)
+        if not distance_m > 0:
+            raise ValueError(f"distance_m must be > 0, got {distance_m}")
+        physics = self.target_model(object_name, on_platform).physics
+        offset = np.asarray(target_offset_m, dtype=float)
+        if on_platform and object_name != PLATFORM_NAME:
+            physics.place_debris(PLATFORM_NAME, offset, yaw_deg, STANDING, 0.0)
+        support = self._support_height_m(physics, object_name, on_platform)
+        physics.place_debris(object_name, offset, yaw_deg, pose, support)
+        if sonar_altitude_m is None:
+            sonar_altitude_m = self.boresight_altitude_m(object_name, distance_m, pose, on_platform)
+        if not sonar_altitude_m > 0:
+            raise ValueError(f"sonar_altitude_m must be > 0, got {sonar_altitude_m}")
+        angle = math.radians(viewpoint_deg)
+        sonar_position = np.array([distance_m * math.cos(angle), distance_m * math.sin(angle), sonar_altitude_m])
+        physics.place_sonar(sonar_position, heading_deg=viewpoint_deg + 180.0)
+        physics.forward()
+        aim = np.array([offset[0], offset[1], self.aim_height_m(object_name, pose, on_platform)])
+        return {
+            "object": object_name,
+            "pose": pose,
+            "on_platform": bool(on_platform),
+            "viewpoint_deg": float(viewpoint_deg),
+            "distance_m": float(distance_m),
+            "yaw_deg": float(yaw_deg),
+            "aspect_deg": float((viewpoint_deg - yaw_deg) % 360.0),
+            "target_offset_m": [float(v) for v in offset],
+            "sonar_altitude_m": float(sonar_altitude_m),
+            "sonar_tilt_deg": self.sonar_tilt_deg,
+            "sonar_position_m": physics.sonar_position.tolist(),
+            "target_centre_range_m": float(np.linalg.norm(aim - physics.sonar_position)),
+        }
+
+    def render(
+        self,
+        object_name: str,
+        viewpoint_deg: float,
+        distance_m: float,
+        yaw_deg: float,
+        rng: np.random.Generator,
+        *,
+        pose: str = STANDING,
+        on_platform: bool = False,
+        target_offset_m: tuple[float, float] = (0.0, 0.0),
+        sonar_altitude_m: float | None = None,
+    ) -> SonarFrame:
+        """Render one look (see the module docstring for the geometry); `rng` drives the speckle."""
+        meta = self.place(
+            object_name,
+            viewpoint_deg,
+            distance_m,
+            yaw_deg,
+            pose=pose,
+            on_platform=on_platform,
+            target_offset_m=target_offset_m,
+            sonar_altitude_m=sonar_altitude_m,
+        )
+        target = self.target_model(object_name, on_platform)
+        hits = target.caster.cast(target.physics.sonar_position, target.physics.sonar_rotation)
+        geom_labels = target.geom_labels
+        polar = form_polar_image(self.config, hits, target.geom_reflectivity, geom_labels, rng)
+        polar_u8 = intensity_to_uint8(self.config, polar.intensity)
+
+        on_target = (hits.geom_id >= 0) & (geom_labels[np.maximum(hits.geom_id, 0)] == SceneLabel.TARGET)
+        target_ranges = hits.distance_m[on_target]
+        target_box = label_box(polar.labels, SceneLabel.TARGET)
+        meta.update(
+            target_range_m=[float(target_ranges.min()), float(target_ranges.max())] if target_ranges.size else None,
+            target_box_polar=dataclasses.asdict(target_box) if target_box else None,
+            label_names={label.value: label.name.lower() for label in SceneLabel},
+            config=dataclasses.asdict(self.config),
+        )
+        return SonarFrame(
+            polar=polar.intensity,
+            polar_u8=polar_u8,
+            labels=polar.labels,
+            fan=self.fan.image(polar_u8),
+            fan_labels=self.fan.labels(polar.labels),
+            target_box=target_box,
+            meta=meta,
+        )
