@@ -22,7 +22,7 @@ POSES = (STANDING, SIDEWAYS)
 PLATFORM_NAME = "rotating-platform"
 """The turntable the real data was recorded on; also an object of its own (the empty disc)."""
 
-SAND_REFLECTIVITY = 0.12
+SAND_REFLECTIVITY = 0.2
 """Default seafloor (sandy sediment) reflectivity."""
 
 

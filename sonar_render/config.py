@@ -69,15 +69,15 @@ class SonarConfig:
     """First azimuth side lobe relative to the main lobe (dB, < 0); None turns the azimuth blur off."""
     sidelobe_extent_beams: int = 4
     """How many neighbouring beams on each side receive side-lobe leakage (falling as 1/k^2)."""
-    noise_intensity: float = 3e-4
+    noise_intensity: float = 1e-4
     """Mean intensity of the additive noise floor (after gain), in the relative intensity unit."""
     speckle_looks: float = 1.0
     """Speckle: intensity per cell is mean * Gamma(looks, 1/looks); 1 gives Rayleigh amplitude."""
     speckle_enabled: bool = True
     """False gives the expected (mean) image: signal plus noise floor, no multiplicative speckle."""
-    display_floor_db: float = -40.0
+    display_floor_db: float = -48.0
     """Intensity (dB re the relative unit) shown as 0 in the 8-bit image."""
-    display_range_db: float = 40.0
+    display_range_db: float = 45.0
     """Span in dB from black to white in the 8-bit image."""
     fan_width_px: int = 256
     """Width of the Cartesian fan image; its height follows from the geometry at square pixels."""
