@@ -1,0 +1,159 @@
+"""Physical truths of the MuJoCo scene and the rendered frames, and the render command."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from agents.commands import render as render_command
+from sim.catalogue import CATALOGUE, DEBRIS_NAMES, SIDEWAYS, STANDING
+from sim.physics import SCENE_PATH, SONAR_GEOM_GROUP
+from sim.scene import NUM_VIEWPOINTS, SceneLabel, SonarScene, viewpoint_angle_deg
+from sonar_render import ARIS_EXPLORER_3000
+
+DATASET_NAMES = (
+    "brown-glass-bottle can drink-carton drink-sachet glass-bottle glass-jar large-tire metal-bottle metal-box "
+    "plastic-bidon plastic-bottle plastic-pipe plastic-propeller potion-glass-bottle rotating-platform small-tire "
+    "valve wrench"
+).split()
+MEAN_CONFIG = dataclasses.replace(ARIS_EXPLORER_3000, speckle_enabled=False)
+
+
+@pytest.fixture(scope="module")
+def scene() -> SonarScene:
+    return SonarScene(ARIS_EXPLORER_3000)
+
+
+@pytest.fixture(scope="module")
+def mean_scene() -> SonarScene:
+    """The same scene with speckle off: the expected image, for comparisons without noise."""
+    return SonarScene(MEAN_CONFIG)
+
+
+def test_catalogue_covers_the_dataset_and_matches_the_mjcf():
+    assert sorted(DEBRIS_NAMES) == sorted(DATASET_NAMES)
+    model = mujoco.MjModel.from_xml_path(str(SCENE_PATH))
+    body_names = {model.body(i).name for i in range(model.nbody)}
+    assert {spec.body_name for spec in CATALOGUE} == {name for name in body_names if name.startswith("debris/")}
+    debris_bodies = [model.body(spec.body_name).id for spec in CATALOGUE]
+    debris_geoms = np.isin(model.geom_bodyid, debris_bodies)
+    assert np.all(model.geom_group[debris_geoms] == SONAR_GEOM_GROUP)
+    assert model.geom_group[model.geom("seafloor").id] == SONAR_GEOM_GROUP
+    uuv_geoms = model.geom_bodyid == model.body("uuv").id
+    assert not np.any(model.geom_group[uuv_geoms] == SONAR_GEOM_GROUP)
+    assert all(0 < spec.reflectivity <= 1 for spec in CATALOGUE)
+
+
+def test_viewpoints_are_45_degrees_apart():
+    assert [viewpoint_angle_deg(k) for k in range(NUM_VIEWPOINTS)] == [45.0 * k for k in range(8)]
+    with pytest.raises(ValueError):
+        viewpoint_angle_deg(8)
+
+
+@pytest.mark.parametrize("viewpoint", range(NUM_VIEWPOINTS))
+def test_sonar_sits_on_the_circle_facing_the_target(scene, viewpoint):
+    meta = scene.place("can", viewpoint_angle_deg(viewpoint), 2.5, 0.0)
+    physics = scene.target_model("can", False).physics
+    position, rotation = physics.sonar_position, physics.sonar_rotation
+    assert math.hypot(position[0], position[1]) == pytest.approx(2.5, abs=1e-9)
+    forward = rotation[:, 0]
+    assert math.degrees(math.asin(-forward[2])) == pytest.approx(scene.sonar_tilt_deg, abs=1e-6)
+    to_target = -position[:2] / np.linalg.norm(position[:2])
+    assert forward[:2] / np.linalg.norm(forward[:2]) == pytest.approx(to_target, abs=1e-9)
+    assert meta["sonar_altitude_m"] > 0
+
+
+def test_every_object_is_visible_from_every_viewpoint(mean_scene):
+    for spec in CATALOGUE:
+        for pose in spec.real_poses:
+            for viewpoint in range(NUM_VIEWPOINTS):
+                frame = mean_scene.render(spec.name, viewpoint_angle_deg(viewpoint), 3.0, 0.0,
+                                          np.random.default_rng(0), pose=pose)
+                on_target = frame.labels == SceneLabel.TARGET
+                assert on_target.sum() >= 5, (spec.name, pose, viewpoint)
+                assert frame.polar[on_target].max() > 10 * MEAN_CONFIG.noise_intensity, (spec.name, pose, viewpoint)
+                assert frame.target_box is not None
+
+
+def test_box_face_highlight_lands_in_its_range_bin(mean_scene):
+    # metal-box from viewpoint 0 with yaw 0: its +x face (the lid rim, 0.102 m out) faces the sonar.
+    frame = mean_scene.render("metal-box", 0.0, 3.0, 0.0, np.random.default_rng(0))
+    physics = mean_scene.target_model("metal-box", False).physics
+    sonar = physics.sonar_position
+    face_height_m = 0.074  # the lid rim's centre height
+    face_range = math.hypot(sonar[0] - 0.102, sonar[2] - face_height_m)
+    centre_beam = MEAN_CONFIG.num_beams // 2
+    column = np.where(frame.labels[:, centre_beam] == SceneLabel.TARGET, frame.polar[:, centre_beam], 0)
+    expected_bin = int((face_range - MEAN_CONFIG.range_min_m) / MEAN_CONFIG.range_bin_m)
+    assert abs(int(np.argmax(column)) - expected_bin) <= 1
+
+
+def test_object_casts_an_acoustic_shadow(mean_scene):
+    frame = mean_scene.render("plastic-bidon", 0.0, 3.0, 0.0, np.random.default_rng(0), pose=SIDEWAYS)
+    box = frame.target_box
+    config = MEAN_CONFIG
+    far_bin = int((frame.meta["target_range_m"][1] - config.range_min_m) / config.range_bin_m)
+    behind = slice(far_bin + 3, far_bin + 30)
+    object_beams = slice(box.col_start + 1, box.col_stop - 1)
+    open_beams = np.r_[0 : max(box.col_start - 10, 1), min(box.col_stop + 10, config.num_beams - 1) : config.num_beams]
+    shadow = frame.polar[behind, object_beams].mean()
+    open_floor = frame.polar[behind][:, open_beams].mean()
+    assert shadow < 0.5 * open_floor
+    assert np.mean(frame.labels[behind, object_beams] == SceneLabel.NO_ECHO) > 0.5
+
+
+def test_rotating_an_object_changes_the_image(mean_scene):
+    first = mean_scene.render("plastic-bidon", 0.0, 3.0, 0.0, np.random.default_rng(0), pose=SIDEWAYS)
+    turned = mean_scene.render("plastic-bidon", 0.0, 3.0, 40.0, np.random.default_rng(0), pose=SIDEWAYS)
+    changed = np.abs(first.polar - turned.polar) > 0.1 * first.polar.max()
+    assert changed.sum() > 20
+    assert first.meta["aspect_deg"] != turned.meta["aspect_deg"]
+
+
+def test_same_seed_same_frame(scene):
+    first = scene.render("valve", 90.0, 3.0, 10.0, np.random.default_rng(3))
+    again = scene.render("valve", 90.0, 3.0, 10.0, np.random.default_rng(3))
+    other = scene.render("valve", 90.0, 3.0, 10.0, np.random.default_rng(4))
+    assert np.array_equal(first.polar, again.polar) and np.array_equal(first.fan, again.fan)
+    assert not np.array_equal(first.polar, other.polar)
+
+
+def test_layout_sampling_is_seeded(scene):
+    first = scene.sample_layout(np.random.default_rng(11))
+    again = scene.sample_layout(np.random.default_rng(11))
+    assert first == again
+    assert 0 <= first.yaw_deg < 360 and abs(first.altitude_change_m) <= scene.altitude_jitter_m
+
+
+def test_object_on_the_platform_sits_on_its_disc(mean_scene):
+    frame = mean_scene.render("can", 0.0, 3.0, 0.0, np.random.default_rng(0), on_platform=True)
+    assert (frame.labels == SceneLabel.PLATFORM).sum() > 20
+    assert (frame.labels == SceneLabel.TARGET).sum() >= 5
+    physics = mean_scene.target_model("can", True).physics
+    assert physics.debris_position("can")[2] == pytest.approx(physics.debris_height_m("rotating-platform", STANDING))
+
+
+def test_render_command_writes_its_files(tmp_path: Path):
+    parser = argparse.ArgumentParser()
+    render_command.register(parser.add_subparsers())
+    out = tmp_path / "look"
+    args = parser.parse_args(
+        ["render", "--object", "can", "--viewpoint", "3", "--distance-m", "3", "--yaw-deg", "0", "--seed", "0",
+         "--out", str(out)]
+    )
+    assert args.func(args) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["fan.png", "labels.npy", "meta.json", "polar.npy", "polar.png"]
+    polar = np.load(out / "polar.npy")
+    assert polar.dtype == np.float32 and polar.shape == (512, 128)
+    assert np.load(out / "labels.npy").shape == polar.shape
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["object"] == "can" and meta["viewpoint_deg"] == 135.0 and meta["config"]["num_beams"] == 128
+    low, high = meta["target_range_m"]
+    assert 2.5 < low <= high < 3.5
