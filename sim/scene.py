@@ -124,6 +124,7 @@ class SonarScene:
         self.altitude_jitter_m = float(altitude_jitter_m)
         self.position_jitter_m = float(position_jitter_m)
         self.fan = fan_converter(config)
+        self._config_meta = dataclasses.asdict(config)
         self._models: dict[tuple[str, bool], _TargetModel] = {}
 
     def target_model(self, object_name: str, on_platform: bool) -> _TargetModel:
@@ -258,8 +259,8 @@ class SonarScene:
         meta.update(
             target_range_m=[float(target_ranges.min()), float(target_ranges.max())] if target_ranges.size else None,
             target_box_polar=dataclasses.asdict(target_box) if target_box else None,
-            label_names={label.value: label.name.lower() for label in SceneLabel},
-            config=dataclasses.asdict(self.config),
+            label_names={str(label.value): label.name.lower() for label in SceneLabel},
+            config=dict(self._config_meta),
         )
         return SonarFrame(
             polar=polar.intensity,
