@@ -41,9 +41,9 @@ class RewardWeights:
     """R_class when the declared class is right."""
     wrong: float = -1.0
     """R_class when the declared class is wrong."""
-    move_per_m: float = 0.01
+    move_per_m: float = 0.004
     """lambda_1: cost per metre of arc travelled on the viewpoint circle."""
-    look: float = 0.02
+    look: float = 0.01
     """lambda_2: cost of taking one more look."""
     info: float = 0.1
     """w: reward per nat of realised belief-entropy reduction."""
@@ -169,8 +169,14 @@ class ActiveFLSEnv(gym.Env):
 
     ``info`` carries every term plus ``distance_m``, ``entropy_reduction``, ``belief``,
     ``prediction``, ``label``, ``observations``, ``viewpoint`` and, when the episode ends,
-    ``correct``. Because the information term telescopes (it is a difference of the potential
-    -H(b)), with gamma = 1 it shapes learning without changing which policy is optimal.
+    ``correct``. Over an episode the information term telescopes to
+    ``info * (H(b_1) - H(b_T))``: a dense shaping signal that also pays, at the end, for a
+    low-entropy final belief (it is not a policy-invariant potential shaping, since the
+    terminal potential is not zero).
+
+    Defaults: with right/wrong = +1/-1 and a 3 m radius, an adjacent look costs
+    0.01 + 0.004 x 2.36 m = 0.019, so stopping pays once one more look would cut the error
+    rate by less than about 1%, which matches the target of >= 0.99 final accuracy.
 
     ## Episode end
 

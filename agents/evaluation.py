@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -196,7 +196,7 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
         perception = _load_perception(config)
     context = AgentContext(table=table, radius_m=config.radius_m, reward=config.reward,
                            stop_confidence=config.stop_confidence)
-    agents = {name: make_agent(name, AgentContext(**{**context.__dict__, "policy_dir": config.policy_dir(name)}))
+    agents = {name: make_agent(name, replace(context, policy_dir=config.policy_dir(name)))
               for name in config.all_agents}
     live = LiveLookSource(perception) if perception is not None else None
     timing_source = "live" if live is not None else "table"

@@ -82,7 +82,7 @@ class TrainConfig:
     learning_rate: float = 3e-4
     """Adam learning rate."""
     gamma: float = 1.0
-    """Discount; 1 keeps the information reward a pure potential-based shaping."""
+    """Discount; episodes are at most 8 steps, so the objective is left undiscounted."""
     gae_lambda: float = 0.95
     """GAE lambda."""
     ent_coef: float = 0.01
@@ -270,6 +270,21 @@ def save_model(model: MaskablePPO, path: Path) -> None:
     write_atomic(path, buffer.getvalue())
 
 
+RESUME_FREE_FIELDS = ("timesteps", "checkpoint_every", "bench_steps", "out_dir", "cnn_dir", "data_dir")
+"""Fields that may change between a run and its resumption; any other change is refused."""
+
+
+def _check_resumable(config: TrainConfig, summary_path: Path) -> None:
+    if not summary_path.is_file():
+        return  # interrupted before the first summary: the checkpoint is all there is
+    before = json.loads(summary_path.read_text())["config"]
+    now = config.to_json()
+    changed = sorted(k for k in now if k not in RESUME_FREE_FIELDS and before.get(k) != now[k])
+    if changed:
+        raise ValueError(f"{config.out_dir} holds a policy trained with other settings ({', '.join(changed)}); "
+                         "resume with the same settings or choose a new --out")
+
+
 def train_policy(config: TrainConfig, table: LookTable | None = None) -> Path:
     """Train (or resume) one PPO policy; returns the policy folder.
 
@@ -295,6 +310,7 @@ def train_policy(config: TrainConfig, table: LookTable | None = None) -> Path:
     curve_path = out_dir / "training_curve.json"
     resume_from = latest_checkpoint(out_dir)
     if resume_from is not None:
+        _check_resumable(config, out_dir / "config.json")
         model = MaskablePPO.load(resume_from, env=vec_env, device="cpu")
         curve = [row for row in json.loads(curve_path.read_text())
                  if row["timesteps"] <= model.num_timesteps] if curve_path.is_file() else []

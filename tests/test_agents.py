@@ -125,3 +125,10 @@ def test_ppo_training_is_deterministic(table, tmp_path):
     for (wa, ba), (wb, bb) in zip(pa._actor.layers, pb._actor.layers):
         np.testing.assert_array_equal(wa, wb)
         np.testing.assert_array_equal(ba, bb)
+
+
+@pytest.mark.slow
+def test_resume_refuses_changed_settings(table, tmp_path):
+    out = train_policy(tiny("proposed", tmp_path / "p", timesteps=128), table=table)
+    with pytest.raises(ValueError, match="other settings"):
+        train_policy(tiny("proposed", out, timesteps=256, seed=1), table=table)
