@@ -13,6 +13,7 @@ import numpy as np
 
 LIKELIHOOD_FLOOR = 1e-6
 """Smallest surrogate likelihood a class can get from one look (relative, before normalising)."""
+TINY = np.finfo(np.float64).tiny
 
 
 def uniform_belief(num_classes: int) -> np.ndarray:
@@ -40,26 +41,35 @@ def update_belief(
     class_prior: np.ndarray | None = None,
     floor: float = LIKELIHOOD_FLOOR,
 ) -> np.ndarray:
-    """One look: b'(x) proportional to b(x) * max(p(x|o) / p_train(x), floor).
+    """One look: log b'(x) = log b(x) + log max(l(x), floor), normalised, where
+    l(x) = p(x|o) / p_train(x) scaled so that its largest entry is 1.
 
     ``class_prior`` is the CNN's training class prior (None means uniform). Inputs with NaN,
     infinities or negative entries raise ValueError; an all-zero posterior is treated as
-    uninformative rather than as evidence against every class.
+    uninformative rather than as evidence against every class. Kept to a handful of numpy calls:
+    it runs once per look inside the policy loop.
     """
-    belief = _check_distribution("belief", belief)
-    posterior = _check_distribution("posterior", posterior, belief.size)
+    belief = np.asarray(belief, dtype=np.float64)
+    posterior = np.asarray(posterior, dtype=np.float64)
+    if belief.ndim != 1 or belief.size == 0:
+        raise ValueError(f"belief must be a non-empty 1-D array, got shape {belief.shape}")
+    if posterior.shape != belief.shape:
+        raise ValueError(f"posterior has shape {posterior.shape}, expected {belief.shape}")
+    total = posterior.sum()
+    if not np.isfinite(total) or not np.isfinite(belief.sum()):
+        raise ValueError(f"belief or posterior contains NaN or infinite values: {belief}, {posterior}")
+    if posterior.min() < 0 or belief.min() < 0:
+        raise ValueError(f"belief or posterior contains negative values: {belief}, {posterior}")
     if belief.sum() <= 0:
         raise ValueError("belief sums to zero")
-    likelihood = posterior / posterior.sum() if posterior.sum() > 0 else np.ones_like(posterior)
+    likelihood = posterior if total > 0 else np.ones_like(posterior)
     if class_prior is not None:
-        prior = _check_distribution("class_prior", class_prior, belief.size)
-        if np.any(prior <= 0):
-            raise ValueError("class_prior must be positive for every class")
+        prior = np.asarray(class_prior, dtype=np.float64)
+        if prior.shape != belief.shape or not prior.min() > 0 or not np.isfinite(prior.sum()):
+            raise ValueError(f"class_prior must be {belief.size} positive finite values, got {prior}")
         likelihood = likelihood / prior
-    likelihood = likelihood / likelihood.max()
-    log_b = np.log(np.maximum(belief, np.finfo(np.float64).tiny)) + np.log(np.maximum(likelihood, floor))
-    log_b -= log_b.max()
-    updated = np.exp(log_b)
+    log_b = np.log(np.maximum(belief, TINY)) + np.log(np.maximum(likelihood / likelihood.max(), floor))
+    updated = np.exp(log_b - log_b.max())
     return updated / updated.sum()
 
 

@@ -38,8 +38,12 @@ def test_extreme_inputs():
         update_belief(belief, np.array([0.5, np.nan, 0.5]))
     with pytest.raises(ValueError, match="negative"):
         update_belief(belief, np.array([0.5, -0.1, 0.6]))
-    with pytest.raises(ValueError, match="expected 3"):
+    with pytest.raises(ValueError, match="shape"):
         update_belief(belief, np.array([0.5, 0.5]))
+    with pytest.raises(ValueError, match="class_prior"):
+        update_belief(belief, np.array([0.5, 0.2, 0.3]), np.array([0.5, 0.5, 0.0]))
+    with pytest.raises(ValueError, match="NaN"):
+        update_belief(np.array([np.nan, 0.5, 0.5]), np.array([0.5, 0.2, 0.3]))
 
 
 def test_entropy_and_information_gain():

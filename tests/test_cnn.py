@@ -7,7 +7,11 @@ import numpy as np
 import pytest
 
 from agents.cli import main
+import torch
+
+from models.calibration import softmax
 from models.cnn import load_checkpoint
+from models.preprocess import preprocess
 from models.look_table_builder import load_or_build_look_table
 from models.perception import Perception
 from models.splits import TEST, TRAIN
@@ -51,6 +55,11 @@ def test_perception_observe(trained):
     assert 0.0 <= observation.orientation_deg < 180.0
     with pytest.raises(ValueError, match="rng"):
         perception.observe(image, perturbed=True)
+    # The optimised forward pass computes what the eager model computes.
+    x = preprocess(image)
+    with torch.inference_mode():
+        eager = softmax(perception.model(torch.from_numpy(x)[None, None]).numpy()[0], perception.temperature)
+    assert np.allclose(perception.posterior_of_preprocessed(x), eager, atol=1e-5)
 
 
 def test_classify_reports_bad_images_and_keeps_going(trained, capsys, tmp_path):
