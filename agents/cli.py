@@ -18,6 +18,7 @@ COMMAND_MODULES = [
     "agents.commands.perception_bench",
     "agents.commands.train_policy",
     "agents.commands.evaluate",
+    "agents.commands.episode",
     "agents.commands.render",
 ]
 

@@ -1,0 +1,78 @@
+"""``active-fls episode``: play one test episode with one agent, print what happened, optionally record it.
+
+The episode is the one ``--seed`` draws under the evaluation protocol (test sectors; with
+``--perturbed`` every look shows a perturbed draw). ``--rerun FILE.rrd`` writes a rerun recording
+of it (agents.recording; docs/rerun.md says how to open one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from agents.commands.common import add_cnn_dir, add_data_dir
+from agents.env import DEFAULT_RADIUS_M, ActiveFLSEnv
+from agents.ppo import DEFAULT_POLICY_ROOT
+
+SOURCES = ("real",)
+"""View sources an episode can come from. ``sim`` joins once the simulated view source is wired
+into the env: add it here, and in ``run`` build its env, 3D world (the scene's layout) and
+images (rendered polar and fan frames with their label images) instead of the turntable's."""
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("episode", help="play (and optionally record) one test episode",
+                                   description=__doc__.splitlines()[0])
+    parser.add_argument("--source", choices=SOURCES, default="real", help="where the looks come from")
+    parser.add_argument("--agent", required=True, help="agent name (agents.policies.AGENT_FACTORIES)")
+    parser.add_argument("--seed", type=int, default=0, help="draws the episode and seeds the agent")
+    parser.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd", help="write a rerun recording here")
+    parser.add_argument("--policy", type=Path, default=None, metavar="DIR",
+                        help=f"trained policy folder (default for PPO agents: {DEFAULT_POLICY_ROOT}/AGENT)")
+    add_cnn_dir(parser)
+    add_data_dir(parser)
+    parser.add_argument("--perturbed", action="store_true", help="the perturbed condition (occlusion + jitter)")
+    parser.add_argument("--radius-m", type=float, default=DEFAULT_RADIUS_M, help="radius of the viewpoint circle")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from agents.policies import POLICY_AGENTS, AgentContext, make_agent
+    from agents.recording import (EpisodeMetadata, RecordingWriteError, TurntableImages, check_writable_dir,
+                                  play_episode, record_episode)
+    from models.look_table_builder import load_or_build_look_table
+    from sonar_render import ARIS_EXPLORER_3000
+
+    torch.set_num_threads(1)
+    try:
+        if args.rerun is not None:
+            check_writable_dir(Path(args.rerun).parent)
+        table = load_or_build_look_table(args.cnn, data_dir=args.data_dir, progress=True)
+        base_name = args.agent.partition("@")[0]
+        policy_dir = args.policy or (DEFAULT_POLICY_ROOT / base_name if base_name in POLICY_AGENTS else None)
+        agent = make_agent(args.agent, AgentContext(table=table, radius_m=args.radius_m, policy_dir=policy_dir))
+        condition = "perturbed" if args.perturbed else "clean"
+        env = ActiveFLSEnv(table, partition="test", perturbed_probability=1.0 if args.perturbed else 0.0,
+                           radius_m=args.radius_m, **agent.env_options)
+        spec = env.sample_episode(np.random.default_rng(args.seed))
+        if args.rerun is None:
+            record = play_episode(env, agent, spec, args.seed)
+        else:
+            metadata = EpisodeMetadata(agent=args.agent, seed=args.seed, source=args.source, condition=condition,
+                                       checkpoint=str(Path(args.cnn) / "cnn.pt"),
+                                       policy_dir=None if policy_dir is None else str(policy_dir), table_key=table.key)
+            record = record_episode(args.rerun, env, agent, spec, args.seed, metadata, ARIS_EXPLORER_3000,
+                                    TurntableImages(table))
+    except RecordingWriteError as error:
+        print(f"active-fls episode: error: {error}", file=sys.stderr)
+        return 2
+    names = table.class_names
+    print(f"{args.agent} seed {args.seed} ({condition}): true {names[record.label]}, {len(record.looks)} looks, "
+          f"decision {names[record.prediction]}, {'correct' if record.correct else 'wrong'}, "
+          f"path {record.path_length_m:.2f} m" + ("" if args.rerun is None else f"; recording {args.rerun}"))
+    return 0

@@ -1,0 +1,161 @@
+"""Rerun recordings: a headless episode recording verifies, reads back with the expected entities,
+one sonar image and one belief per look, names files findably, and never leaves partial files."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+
+from agents import recording
+from agents.commands import episode as episode_command
+from agents.env import ActiveFLSEnv
+from agents.evaluation import run_episode
+from agents.policies import AgentContext, make_agent
+from models.look_table import synthetic_look_table
+from sonar_render import ARIS_EXPLORER_3000
+
+RERUN_CLI = Path(sys.executable).with_name("rerun")
+OBJECTS = ("can", "large-tire", "valve", "drink-carton")
+"""Catalogue objects standing in for the synthetic classes, so the 3D debris geometry is drawn."""
+
+
+class TinyImages:
+    """A few-pixel polar image, fan image, label image and CNN input per look."""
+
+    def images(self, sequence_index: int, frame: int, draw: int) -> recording.SonarImages:
+        polar = np.full((12, 8), frame % 256, dtype=np.uint8)
+        labels = np.zeros((12, 8), dtype=np.uint8)
+        labels[4:8, 2:6] = 3
+        return recording.SonarImages(polar=polar, fan=np.zeros((10, 14), dtype=np.uint8), polar_labels=labels,
+                                     fan_labels=np.ones((10, 14), dtype=np.uint8),
+                                     cnn_input=np.zeros((8, 8), dtype=np.float32))
+
+
+@pytest.fixture(scope="module")
+def table():
+    table = synthetic_look_table(np.random.default_rng(1), num_classes=4, sequences_per_class=1)
+    sequences = tuple(replace(s, sequence_id=f"{OBJECTS[i]}/object-{'sideways' if i == 1 else 'standing'}")
+                      for i, s in enumerate(table.sequences))
+    return replace(table, sequences=sequences)
+
+
+def _episode(table, agent_name="sweep", seed=3, sequence_index=1):
+    env = ActiveFLSEnv(table, partition="test")
+    agent = make_agent(agent_name, AgentContext(table=table, stop_confidence=0.999))
+    spec = replace(env.sample_episode(np.random.default_rng(seed)), sequence_index=sequence_index)
+    return env, agent, spec
+
+
+def _rows_by_entity(path: Path) -> tuple[dict[str, int], dict[str, int], set[str]]:
+    """Rows on the step timeline and static rows per entity, and the component columns seen."""
+    temporal: dict[str, int] = {}
+    static: dict[str, int] = {}
+    components: set[str] = set()
+    for chunk in rr.chunk.RrdReader(path).stream():
+        target = static if chunk.is_static else temporal
+        if chunk.is_static or "step" in chunk.timeline_names:
+            target[chunk.entity_path] = target.get(chunk.entity_path, 0) + chunk.num_rows
+        components.update(f"{chunk.entity_path}:{name}" for name in chunk.to_record_batch().schema.names)
+    return temporal, static, components
+
+
+def test_recorded_episode_verifies_and_reads_back(table, tmp_path):
+    env, agent, spec = _episode(table)
+    path = tmp_path / "episode.rrd"
+    metadata = recording.EpisodeMetadata(agent="sweep", seed=3, checkpoint="none", table_key=table.key)
+    record = recording.record_episode(path, env, agent, spec, 3, metadata, ARIS_EXPLORER_3000, TinyImages())
+    looks = len(record.looks)
+    assert looks >= 2
+
+    verify = subprocess.run([str(RERUN_CLI), "rrd", "verify", str(path)], capture_output=True, text=True)
+    assert verify.returncode == 0, verify.stderr
+
+    temporal, static, components = _rows_by_entity(path)
+    for entity in ("/sonar/polar", "/sonar/fan", "/sonar/polar/labels", "/sonar/cnn_input", "/belief",
+                   "/posterior", "/world/uuv", "/world/path", "/world/viewpoints", "/metrics/entropy_nats",
+                   "/metrics/information_gain_nats", "/motion/cumulative_m", "/reward/class", "/reward/move",
+                   "/log/actions"):
+        assert temporal.get(entity) == looks, (entity, temporal.get(entity))
+    for entity in ("/world/seafloor", "/world/debris/capsules", "/world/turntable/cylinders",
+                   "/world/viewpoint_circle", "/world/uuv/sonar", "/world/uuv/sonar/fov", "/episode"):
+        assert static.get(entity) == 1, entity
+    assert "/sonar/polar:Image:buffer" in components and "/belief:BarChart:values" in components
+    assert not any(entity.startswith(("/belief", "/posterior", "/sonar/")) for entity in static)
+    reader = rr.chunk.RrdReader(path)
+    assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
+
+
+def test_record_matches_evaluation_replay(table):
+    env, agent, spec = _episode(table, agent_name="greedy_eig", seed=5)
+    record = recording.play_episode(env, agent, spec, 5)
+    log, _ = run_episode(env, agent, spec, 5)
+    assert tuple(look.viewpoint for look in record.looks) == log.viewpoints
+    assert tuple(look.prediction for look in record.looks) == log.predictions
+    assert record.correct == log.correct
+    assert record.path_length_m == pytest.approx(log.path_length_m)
+    assert record.looks[-1].reward_parts["reward_class"] in (1.0, -1.0)
+    assert sum(look.reward_parts["reward_class"] for look in record.looks[:-1]) == 0.0
+
+
+def test_fov_follows_sonar_config():
+    lines = recording.sonar_fov_lines(ARIS_EXPLORER_3000)
+    points = np.concatenate(lines)
+    ranges = np.linalg.norm(points, axis=1)
+    assert ranges.min() == pytest.approx(ARIS_EXPLORER_3000.range_min_m)
+    assert ranges.max() == pytest.approx(ARIS_EXPLORER_3000.range_max_m)
+    azimuth = np.degrees(np.arctan2(-points[:, 1], points[:, 0]))
+    assert np.abs(azimuth).max() == pytest.approx(0.5 * ARIS_EXPLORER_3000.azimuth_fov_deg)
+
+
+def test_unwritable_path_gives_clear_error_and_no_file(table, tmp_path):
+    env, agent, spec = _episode(table)
+    record = recording.play_episode(env, agent, spec, 3)
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("a file where a folder should be")
+    target = blocker / "episode.rrd"
+    with pytest.raises(recording.RecordingWriteError, match=re.escape(str(target))):
+        recording.write_recording(target, record, table, recording.EpisodeMetadata(agent="sweep", seed=3))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["not-a-folder"]
+
+
+def test_failure_while_logging_leaves_no_partial_file(table, tmp_path, monkeypatch):
+    env, agent, spec = _episode(table)
+    record = recording.play_episode(env, agent, spec, 3)
+
+    def broken(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(recording, "log_episode", broken)
+    target = tmp_path / "episode.rrd"
+    with pytest.raises(recording.RecordingWriteError, match="No space left"):
+        recording.write_recording(target, record, table, recording.EpisodeMetadata(agent="sweep", seed=3))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_evaluation_episodes_are_named_findably(table, tmp_path):
+    env, agent, spec = _episode(table)
+    specs = [spec, replace(spec, sequence_index=0)]
+    paths = recording.record_evaluation_episodes(tmp_path / "rrd", "clean", env, agent, specs, [3, 4],
+                                                 recording.EpisodeMetadata(agent="sweep", seed=0),
+                                                 ARIS_EXPLORER_3000)
+    names = [p.name for p in paths]
+    assert all(re.fullmatch(r"clean_sweep_ep000[01]_class-[0-9]_(correct|wrong)\.rrd", n) for n in names), names
+    assert sorted(p.name for p in (tmp_path / "rrd").iterdir()) == sorted(names)
+
+
+def test_episode_command_accepts_only_known_sources():
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    episode_command.register(parser.add_subparsers())
+    args = parser.parse_args(["episode", "--agent", "sweep", "--seed", "2", "--rerun", "x.rrd"])
+    assert (args.source, args.agent, args.seed, args.rerun) == ("real", "sweep", 2, Path("x.rrd"))
+    with pytest.raises(SystemExit):
+        parser.parse_args(["episode", "--source", "sim", "--agent", "sweep"])
