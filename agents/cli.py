@@ -20,6 +20,7 @@ COMMAND_MODULES = [
     "agents.commands.evaluate",
     "agents.commands.episode",
     "agents.commands.render",
+    "agents.commands.synthetic",
 ]
 
 

@@ -4,6 +4,10 @@ Which CNN answers for a frame: training-sector frames get the cross-fitted CNN o
 half-sector fold (it never saw them); test and guard frames get the deployed CNN. The cache file
 ``<cnn_dir>/looks-<key>.npz`` is keyed by the checkpoint's bytes, the data manifest and the
 number of perturbed draws, so a retrained CNN or changed data never reuses a stale table.
+
+With ``other_data=True`` the table may be built over a dataset the CNN was not trained on (a
+synthetic set for a real CNN, or the real set for a sim-trained CNN): no frame of it was fitted,
+so the deployed CNN answers for every frame.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ def _table_key(checkpoint: Path, manifest_hash: str, perturbed_draws: int) -> st
 
 
 def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draws: int = DEFAULT_PERTURBED_DRAWS,
-                     progress: bool = True) -> LookTable:
+                     progress: bool = True, other_data: bool = False) -> LookTable:
     checkpoint = Path(cnn_dir) / "cnn.pt"
     payload = load_checkpoint(checkpoint)
     if payload["train_config"]["split"] != "sector" or len(payload["crossfit_state_dicts"]) != 2:
@@ -46,7 +50,8 @@ def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draw
     if list(dataset.class_names) != payload["class_names"]:
         raise ValueError(f"{checkpoint}: class names differ from the dataset's ({dataset.class_names})")
     manifest_hash = dataset.manifest_hash()
-    if manifest_hash != payload["data_manifest_hash"]:
+    same_data = manifest_hash == payload["data_manifest_hash"]
+    if not same_data and not other_data:
         raise ValueError(f"{checkpoint}: trained on other data (manifest {payload['data_manifest_hash']}, "
                          f"now {manifest_hash})")
     deployed = build_model(payload["cnn_config"], payload["state_dict"])
@@ -68,7 +73,7 @@ def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draw
                 views[i, 1 + d] = augment.perturb(clean, rng)
         # A training frame of fold f was held out by the CNN fitted on the other fold, i.e.
         # crossfit model f (models/train_cnn.py trains model f on fold != f).
-        model_of_frame = np.where(partition == TRAIN, fold, -1)
+        model_of_frame = np.where((partition == TRAIN) & same_data, fold, -1)
         logits = np.zeros((len(frames), 1 + perturbed_draws, len(dataset.class_names)))
         with torch.inference_mode():
             for m, model in ((-1, deployed), (0, folds[0]), (1, folds[1])):
@@ -87,15 +92,20 @@ def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draw
 
 
 def load_or_build_look_table(cnn_dir: Path, data_dir: Path | None = None,
-                             perturbed_draws: int = DEFAULT_PERTURBED_DRAWS, progress: bool = True) -> LookTable:
+                             perturbed_draws: int = DEFAULT_PERTURBED_DRAWS, progress: bool = True,
+                             other_data: bool = False) -> LookTable:
     """The cached table of this checkpoint and data, built (and cached atomically) when missing."""
     cnn_dir = Path(cnn_dir)
     checkpoint = cnn_dir / "cnn.pt"
     payload = load_checkpoint(checkpoint)
-    key = _table_key(checkpoint, payload["data_manifest_hash"], perturbed_draws)
+    manifest_hash = payload["data_manifest_hash"]
+    if other_data:
+        task = Task(payload["train_config"]["grouping"], payload["train_config"]["crop"])
+        manifest_hash = TurntableDataset.open(resolve_data_dir(data_dir), task).manifest_hash()
+    key = _table_key(checkpoint, manifest_hash, perturbed_draws)
     cache = cnn_dir / f"looks-{key}.npz"
     if cache.is_file():
         return LookTable.load(cache)
-    table = build_look_table(cnn_dir, data_dir, perturbed_draws, progress)
+    table = build_look_table(cnn_dir, data_dir, perturbed_draws, progress, other_data)
     table.save(cache)
     return table

@@ -139,12 +139,16 @@ class FitResult:
 
 
 def fit(frames: FrameSet, train_idx: np.ndarray, val_idx: np.ndarray | None, num_classes: int,
-        config: CNNTrainConfig, seed: int, epochs: int | None = None, desc: str = "cnn") -> FitResult:
+        config: CNNTrainConfig, seed: int, epochs: int | None = None, desc: str = "cnn",
+        init_state_dict: dict | None = None) -> FitResult:
     """Train on ``train_idx``; with ``val_idx``, early-stop on validation accuracy (then NLL)
-    and return the best epoch's weights; without, train exactly ``epochs`` epochs."""
+    and return the best epoch's weights; without, train exactly ``epochs`` epochs.
+    ``init_state_dict`` starts from given weights (fine-tuning) instead of a fresh init."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     model = SonarCNN(CNNConfig(num_classes, config.width, config.dropout, INPUT_SIZE))
+    if init_state_dict is not None:
+        model.load_state_dict(init_state_dict)
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     budget = epochs if epochs is not None else config.max_epochs
     steps_per_epoch = int(np.ceil(len(train_idx) / config.batch_size))

@@ -23,7 +23,7 @@ OBJECTS = (
 )
 EMPTY_PLATFORM = "rotating-platform"
 CROPS = ("object", "platform")
-POSES = ("sideways", "standing")
+POSES = tuple(p + d for p in ("sideways", "standing") for d in ("", *(a + b for a in "abcdefghijklmnopqrstuvwxyz" for b in "abcdefghijklmnopqrstuvwxyz")))  # real poses, then synthetic scene draws <pose>aa..zz (agents/synthetic.py)
 
 # The dataset README's 12 object classes. It lists the bottles as plastic-, metal-, glass- and
 # potion-glass-bottle; brown-glass-bottle and glass-jar are not named there and are put with the

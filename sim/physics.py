@@ -12,7 +12,7 @@ geoms far away still cost about as much as visible ones).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import mujoco
@@ -56,6 +56,17 @@ def quat_to_matrix(quat: np.ndarray) -> np.ndarray:
     return matrix.reshape(3, 3)
 
 
+def _scale_body(body: mujoco.MjsBody, scale: float) -> None:
+    """Scale every geom of a (primitive-only) debris body uniformly about the body origin."""
+    if not scale > 0:
+        raise ValueError(f"debris scale must be > 0, got {scale}")
+    for geom in body.geoms:
+        geom.size = geom.size * scale
+        geom.pos = geom.pos * scale
+        if np.all(np.isfinite(geom.fromto)):
+            geom.fromto = geom.fromto * scale
+
+
 class FlsPhysics:
     """The compiled scene: a UUV with a tilted sonar head, a seafloor, and the named debris.
 
@@ -63,9 +74,16 @@ class FlsPhysics:
         sonar_tilt_deg: downward pitch of the sonar head relative to the UUV's body axis.
         debris_names: catalogue objects to keep in the model (the rest are left out).
         scene_path: the MJCF to load (the packaged scene by default).
+        debris_scale: uniform size factor per object (missing objects keep their MJCF size).
     """
 
-    def __init__(self, sonar_tilt_deg: float, debris_names: Sequence[str], scene_path: Path = SCENE_PATH) -> None:
+    def __init__(
+        self,
+        sonar_tilt_deg: float,
+        debris_names: Sequence[str],
+        scene_path: Path = SCENE_PATH,
+        debris_scale: Mapping[str, float] | None = None,
+    ) -> None:
         keep = set(debris_names)
         for name in keep:
             debris_spec(name)
@@ -73,6 +91,10 @@ class FlsPhysics:
         for entry in CATALOGUE:
             if entry.name not in keep:
                 spec.delete(spec.body(entry.body_name))
+        for name, scale in (debris_scale or {}).items():
+            if name not in keep:
+                raise ValueError(f"debris_scale names {name!r}, which is not among the debris {sorted(keep)}")
+            _scale_body(spec.body(debris_spec(name).body_name), scale)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         self.sonar_tilt_deg = float(sonar_tilt_deg)

@@ -103,6 +103,7 @@ class SonarScene:
         seafloor_reflectivity: backscatter of the sediment (0..1).
         altitude_jitter_m: half-width of the uniform per-episode altitude change.
         position_jitter_m: standard deviation of the per-episode target offset, per axis.
+        object_scale: uniform size factor of the target objects (the platform keeps its size).
     """
 
     def __init__(
@@ -113,16 +114,20 @@ class SonarScene:
         seafloor_reflectivity: float = SAND_REFLECTIVITY,
         altitude_jitter_m: float = 0.1,
         position_jitter_m: float = 0.05,
+        object_scale: float = 1.0,
     ) -> None:
         if not 0.0 <= seafloor_reflectivity <= 1.0:
             raise ValueError(f"seafloor_reflectivity must lie in [0, 1], got {seafloor_reflectivity}")
         if not 0.0 < sonar_tilt_deg < 90.0:
             raise ValueError(f"sonar_tilt_deg must lie in (0, 90), got {sonar_tilt_deg}")
+        if not object_scale > 0:
+            raise ValueError(f"object_scale must be > 0, got {object_scale}")
         self.config = config
         self.sonar_tilt_deg = float(sonar_tilt_deg)
         self.seafloor_reflectivity = float(seafloor_reflectivity)
         self.altitude_jitter_m = float(altitude_jitter_m)
         self.position_jitter_m = float(position_jitter_m)
+        self.object_scale = float(object_scale)
         self.fan = fan_converter(config)
         self._config_meta = dataclasses.asdict(config)
         self._models: dict[tuple[str, bool], _TargetModel] = {}
@@ -133,7 +138,8 @@ class SonarScene:
         key = (object_name, with_platform)
         if key not in self._models:
             names = [object_name, PLATFORM_NAME] if with_platform else [object_name]
-            physics = FlsPhysics(sonar_tilt_deg=self.sonar_tilt_deg, debris_names=names)
+            physics = FlsPhysics(sonar_tilt_deg=self.sonar_tilt_deg, debris_names=names,
+                                 debris_scale={object_name: self.object_scale})
             reflectivity = np.zeros(physics.model.ngeom)
             labels = np.zeros(physics.model.ngeom, dtype=np.uint8)
             reflectivity[physics.seafloor_geom_id] = self.seafloor_reflectivity
@@ -188,8 +194,12 @@ class SonarScene:
         on_platform: bool = False,
         target_offset_m: tuple[float, float] = (0.0, 0.0),
         sonar_altitude_m: float | None = None,
+        burial_m: float = 0.0,
     ) -> dict:
-        """Set up the scene for one look; return its geometry as a JSON-ready dict."""
+        """Set up the scene for one look; return its geometry as a JSON-ready dict.
+
+        ``burial_m`` sinks the target that far below its support (into the seafloor or platform).
+        """
         debris_spec(object_name)
         if not distance_m > 0:
             raise ValueError(f"distance_m must be > 0, got {distance_m}")
@@ -197,8 +207,10 @@ class SonarScene:
         offset = np.asarray(target_offset_m, dtype=float)
         if on_platform and object_name != PLATFORM_NAME:
             physics.place_debris(PLATFORM_NAME, offset, yaw_deg, STANDING, 0.0)
+        if burial_m < 0:
+            raise ValueError(f"burial_m must be >= 0, got {burial_m}")
         support = self._support_height_m(physics, object_name, on_platform)
-        physics.place_debris(object_name, offset, yaw_deg, pose, support)
+        physics.place_debris(object_name, offset, yaw_deg, pose, support - burial_m)
         if sonar_altitude_m is None:
             sonar_altitude_m = self.boresight_altitude_m(object_name, distance_m, pose, on_platform)
         if not sonar_altitude_m > 0:
@@ -217,6 +229,8 @@ class SonarScene:
             "yaw_deg": float(yaw_deg),
             "aspect_deg": float((viewpoint_deg - yaw_deg) % 360.0),
             "target_offset_m": [float(v) for v in offset],
+            "burial_m": float(burial_m),
+            "object_scale": self.object_scale,
             "sonar_altitude_m": float(sonar_altitude_m),
             "sonar_tilt_deg": self.sonar_tilt_deg,
             "sonar_position_m": physics.sonar_position.tolist(),
@@ -235,6 +249,7 @@ class SonarScene:
         on_platform: bool = False,
         target_offset_m: tuple[float, float] = (0.0, 0.0),
         sonar_altitude_m: float | None = None,
+        burial_m: float = 0.0,
     ) -> SonarFrame:
         """Render one look (see the module docstring for the geometry); `rng` drives the speckle."""
         meta = self.place(
@@ -246,6 +261,7 @@ class SonarScene:
             on_platform=on_platform,
             target_offset_m=target_offset_m,
             sonar_altitude_m=sonar_altitude_m,
+            burial_m=burial_m,
         )
         target = self.target_model(object_name, on_platform)
         hits = target.caster.cast(target.physics.sonar_position, target.physics.sonar_rotation)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from agents.commands.common import add_cnn_dir, add_data_dir
+from agents.commands.common import add_cnn_dir, add_data_dir, add_source, source_table
 from agents.evaluation import CONDITIONS, EvaluateConfig, evaluate
 
 
@@ -25,6 +25,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", type=Path, default=d.out_dir, help="report folder")
     add_cnn_dir(parser)
     add_data_dir(parser)
+    add_source(parser)
     parser.add_argument("--policy", type=_policy, action="append", default=[], metavar="NAME=DIR",
                         help="trained policy folder of an agent (default runs/demo/ppo/NAME for proposed and "
                              "model_free); a new NAME adds an ablation row, e.g. proposed_no_info=DIR")
@@ -42,8 +43,8 @@ def run(args: argparse.Namespace) -> int:
         agents=tuple(a for a in args.agents.split(",") if a), out_dir=args.out, episodes=args.episodes,
         seed=args.seed, cnn_dir=args.cnn, data_dir=args.data_dir, policy_dirs=tuple(args.policy),
         conditions=tuple(c for c in args.conditions.split(",") if c), stop_confidence=args.stop_confidence,
-        live_timing_episodes=args.live_timing_episodes)
-    evaluate(config)
+        live_timing_episodes=args.live_timing_episodes, source=args.source)
+    evaluate(config, table=source_table(args))
     print((Path(args.out) / "report.md").read_text())
     print(f"report: {Path(args.out) / 'report.json'}, {Path(args.out) / 'report.md'} and plots in {args.out}")
     return 0

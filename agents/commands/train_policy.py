@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.commands.common import add_cnn_dir, add_data_dir
+from agents.commands.common import add_cnn_dir, add_data_dir, add_source, source_table
 from agents.ppo import DEFAULT_POLICY_ROOT, PPO_AGENTS, TrainConfig, make_env, measure_env_steps_per_s, train_policy
 from models.paths import RUNS_DIR
 
@@ -24,6 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "resumes from its latest checkpoint")
     add_cnn_dir(parser)
     add_data_dir(parser)
+    add_source(parser)
     parser.add_argument("--timesteps", type=int, default=defaults.timesteps, help="total env steps")
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--perturbed", action="store_true",
@@ -41,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
         data_dir=args.data_dir, timesteps=args.timesteps, seed=args.seed,
         perturbed_probability=0.5 if args.perturbed else 0.0, orientation_features=not args.no_orientation,
         info_reward=not args.no_info_reward, n_envs=args.n_envs, checkpoint_every=args.checkpoint_every)
-    out_dir = train_policy(config)
+    out_dir = train_policy(config, table=source_table(args))
     summary = json.loads((out_dir / "config.json").read_text())
     ppo_speed = summary["ppo_steps_per_s"]
     print(f"policy: {out_dir / 'policy.zip'} ({summary['timesteps_done']} steps, run {summary['run_name']})")

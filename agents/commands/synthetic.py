@@ -1,0 +1,27 @@
+"""``active-fls make-synthetic``: a rendered dataset in the real turntable layout (resumable)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from agents.synthetic import SyntheticConfig, generate
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    defaults = SyntheticConfig()
+    parser = subparsers.add_parser("make-synthetic", help="render a domain-randomised synthetic turntable dataset",
+                                   description=__doc__.splitlines()[0])
+    parser.add_argument("--per-object", type=int, default=defaults.per_object, help="scene draws (sequences) per object")
+    parser.add_argument("--frames", type=int, default=defaults.frames, help="looks per sequence over 360 degrees")
+    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--out", type=Path, required=True, help="dataset folder (an interrupted run resumes here)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = SyntheticConfig(per_object=args.per_object, frames=args.frames, seed=args.seed)
+    out_dir = generate(config, args.out)
+    print(f"synthetic dataset {config.config_hash}: {out_dir} "
+          f"({len(config.objects) * config.per_object} sequences x {config.frames} frames; manifest.json)")
+    return 0

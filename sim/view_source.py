@@ -1,0 +1,147 @@
+"""The simulated view source: a look at a target from a viewpoint angle, as an 8-bit target crop.
+
+It plays the part the real turntable frames play for the recognition stack (GUIDE, "view source
+protocol"): given a target, a viewpoint angle and a generator it returns a sonar image and, since
+the scene is known, the true aspect. The image is cut out of the rendered fan around the target
+like the real dataset's ``object`` crops: the crop box is the target's fan-label box grown by a
+margin proportional to its size, at least ``min_crop_px`` on a side, with its centre and sides
+jittered from the generator (the real crops were drawn by hand and are not tight). What happens
+next (preprocessing, CNN, orientation, belief) lives in ``models``/``agents``; nothing here knows
+of torch.
+
+Where the target returns no echo (edge cases of burial or range), the crop falls back to the
+fan around the target's predicted position, so every look still gives an image.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from sim.catalogue import STANDING
+from sim.scene import SceneLabel, SonarFrame, SonarScene, TargetLayout
+from sonar_render import label_box
+
+
+@dataclasses.dataclass(frozen=True)
+class SimTarget:
+    """One target as a scene draw places it (what a real turntable sequence is to the reader)."""
+
+    object_name: str
+    """Catalogue (dataset folder) name."""
+    pose: str = STANDING
+    """``standing`` or ``sideways``."""
+    layout: TargetLayout = TargetLayout(0.0, (0.0, 0.0), 0.0)
+    """Yaw, position offset and altitude change of the draw."""
+    distance_m: float = 3.0
+    """Radius of the viewpoint circle."""
+    on_platform: bool = True
+    """Stand the object on the turntable disc, as in the real recordings."""
+    burial_m: float = 0.0
+    """How deep the object sinks below its support (0: resting on it)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class CropSpec:
+    """How a look is cut out of the fan around the target."""
+
+    margin_fraction: float = 0.15
+    """Margin on each side, as a fraction of the target box's size on that axis."""
+    min_crop_px: int = 24
+    """Smallest crop side in fan pixels."""
+    jitter_fraction: float = 0.10
+    """Uniform jitter of the crop's centre and of each side's length, as a fraction of the side."""
+
+    def __post_init__(self) -> None:
+        if self.margin_fraction < 0 or not 0 <= self.jitter_fraction < 0.5:
+            raise ValueError(f"margin_fraction must be >= 0 and jitter_fraction in [0, 0.5), got {self}")
+        if self.min_crop_px < 2:
+            raise ValueError(f"min_crop_px must be >= 2, got {self.min_crop_px}")
+
+
+@dataclasses.dataclass(frozen=True)
+class View:
+    """One look: the cropped 8-bit image, the true aspect and the render's metadata."""
+
+    image: np.ndarray
+    """uint8 (h, w) crop of the fan around the target."""
+    aspect_deg: float
+    """Viewpoint azimuth minus target yaw, in [0, 360): the side of the object the sonar sees."""
+    meta: dict
+    """The scene's metadata plus ``crop_box_fan`` (row_start, row_stop, col_start, col_stop)."""
+
+
+class SimViewSource:
+    """Renders looks of simulated targets and crops them like the real ``object`` crops.
+
+    Args:
+        scene: the scene (sonar, tilt, seafloor) that renders the frames.
+        crop: crop margin, minimum size and jitter.
+    """
+
+    def __init__(self, scene: SonarScene, crop: CropSpec | None = None) -> None:
+        self.scene = scene
+        self.crop = crop if crop is not None else CropSpec()
+
+    def render(self, target: SimTarget, viewpoint_deg: float, rng: np.random.Generator) -> SonarFrame:
+        """The full frame of one look (speckle from `rng`)."""
+        altitude = self.scene.boresight_altitude_m(
+            target.object_name, target.distance_m, target.pose, target.on_platform
+        ) + target.layout.altitude_change_m
+        return self.scene.render(
+            target.object_name,
+            viewpoint_deg,
+            target.distance_m,
+            target.layout.yaw_deg,
+            rng,
+            pose=target.pose,
+            on_platform=target.on_platform,
+            target_offset_m=target.layout.target_offset_m,
+            sonar_altitude_m=altitude,
+            burial_m=target.burial_m,
+        )
+
+    def view(self, target: SimTarget, viewpoint_deg: float, rng: np.random.Generator) -> View:
+        """Render the look at `viewpoint_deg` and crop it around the target (jitter from `rng`)."""
+        frame = self.render(target, viewpoint_deg, rng)
+        box = self._crop_box(frame, rng)
+        row_start, row_stop, col_start, col_stop = box
+        meta = dict(frame.meta, crop_box_fan=list(box))
+        return View(
+            image=np.ascontiguousarray(frame.fan[row_start:row_stop, col_start:col_stop]),
+            aspect_deg=float(frame.meta["aspect_deg"]),
+            meta=meta,
+        )
+
+    def _target_extent(self, frame: SonarFrame) -> tuple[float, float, float, float]:
+        """Centre (row, col) and size (rows, cols) of the target in the fan, in pixels."""
+        box = label_box(frame.fan_labels, SceneLabel.TARGET)
+        if box is not None:
+            return (
+                0.5 * (box.row_start + box.row_stop),
+                0.5 * (box.col_start + box.col_stop),
+                float(box.row_stop - box.row_start),
+                float(box.col_stop - box.col_start),
+            )
+        # No echo from the target: centre on where it should be, at the minimum crop size.
+        fan = self.scene.fan
+        col, row = fan.range_azimuth_to_pixel(np.asarray(frame.meta["target_centre_range_m"]), np.asarray(0.0))
+        return float(row), float(col), 0.0, 0.0
+
+    def _crop_box(self, frame: SonarFrame, rng: np.random.Generator) -> tuple[int, int, int, int]:
+        centre_row, centre_col, rows, cols = self._target_extent(frame)
+        spec = self.crop
+        height, width = frame.fan.shape
+        sides = []
+        for size, limit in ((rows, height), (cols, width)):
+            side = max(size * (1.0 + 2.0 * spec.margin_fraction), float(spec.min_crop_px))
+            side *= 1.0 + rng.uniform(-spec.jitter_fraction, spec.jitter_fraction)
+            sides.append(int(min(max(round(side), 2), limit)))
+        box = []
+        for centre, side, limit in ((centre_row, sides[0], height), (centre_col, sides[1], width)):
+            centre += rng.uniform(-spec.jitter_fraction, spec.jitter_fraction) * side
+            start = int(np.clip(math.floor(centre - 0.5 * side), 0, limit - side))
+            box += [start, start + side]
+        return tuple(box)
