@@ -73,10 +73,17 @@ class EvaluateConfig:
     """Agent whose episodes the trajectory plot shows (falls back to the first agent)."""
     source: str = "turntable"
     """View source name written to the protocol."""
+    rerun_dir: Path | None = None
+    """Folder for rerun recordings (agents.recording) of the first ``rerun_episodes`` episodes of
+    every agent and condition, one .rrd each (None: no recordings)."""
+    rerun_episodes: int = 1
+    """Episodes recorded per agent and condition when ``rerun_dir`` is given."""
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise ValueError("episodes must be positive")
+        if self.rerun_episodes < 0:
+            raise ValueError("rerun_episodes must be >= 0")
         unknown = set(self.conditions) - set(CONDITIONS)
         if unknown:
             raise ValueError(f"unknown conditions {sorted(unknown)}; known: {list(CONDITIONS)}")
@@ -158,6 +165,21 @@ def run_episode(env: ActiveFLSEnv, agent: Agent, spec: EpisodeSpec, seed: int) -
     return log, step_ms
 
 
+def _record_episodes(config: EvaluateConfig, condition: str, name: str, env: ActiveFLSEnv, agent: Agent,
+                     table: LookTable, specs: list[EpisodeSpec], seeds: list[int]) -> None:
+    """Rerun recordings of the first ``config.rerun_episodes`` episodes (replayed; timing unaffected)."""
+    from agents.recording import EpisodeMetadata, TurntableImages, record_evaluation_episodes
+    from sonar_render import ARIS_EXPLORER_3000
+
+    policy_dir = config.policy_dir(name)
+    metadata = EpisodeMetadata(agent=name, seed=config.seed, source=config.source, condition=condition,
+                               checkpoint=str(Path(config.cnn_dir) / "cnn.pt"), table_key=table.key,
+                               policy_dir=None if policy_dir is None else str(policy_dir))
+    count = config.rerun_episodes
+    record_evaluation_episodes(config.rerun_dir, condition, env, agent, specs[:count], seeds[:count], metadata,
+                               ARIS_EXPLORER_3000, TurntableImages(table))
+
+
 def _load_perception(config: EvaluateConfig) -> Perceiver | None:
     checkpoint = Path(config.cnn_dir) / "cnn.pt"
     try:
@@ -199,6 +221,10 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
     agents = {name: make_agent(name, replace(context, policy_dir=config.policy_dir(name)))
               for name in config.all_agents}
     live = LiveLookSource(perception) if perception is not None else None
+    if config.rerun_dir is not None:
+        from agents.recording import check_writable_dir
+
+        check_writable_dir(config.rerun_dir)  # fail before the run, not after it
     timing_source = "live" if live is not None else "table"
 
     report: dict = {
@@ -242,6 +268,8 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
                     step_ms.extend(steps)
                     episode_ms.append(log.episode_ms)
             results[name] = summarize(logs, step_ms, episode_ms, timing_source)
+            if config.rerun_dir is not None:
+                _record_episodes(config, condition, name, env, agent, table, specs, seeds)
             if condition == "clean" and name == trajectory_agent:
                 trajectory_logs = logs
         report["conditions"][condition] = {"agents": results}

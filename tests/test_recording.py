@@ -159,3 +159,17 @@ def test_episode_command_accepts_only_known_sources():
     assert (args.source, args.agent, args.seed, args.rerun) == ("real", "sweep", 2, Path("x.rrd"))
     with pytest.raises(SystemExit):
         parser.parse_args(["episode", "--source", "sim", "--agent", "sweep"])
+
+
+def test_evaluate_records_k_episodes_per_agent_and_condition(table, tmp_path):
+    from agents.evaluation import EvaluateConfig, evaluate
+
+    config = EvaluateConfig(agents=("sweep", "random"), out_dir=tmp_path / "report", episodes=4,
+                            live_timing_episodes=0, warmup_episodes=0, trajectory_agent="sweep",
+                            rerun_dir=tmp_path / "rrd", rerun_episodes=2)
+    evaluate(config, table=table)
+    names = sorted(p.name for p in (tmp_path / "rrd").iterdir())
+    assert len(names) == 2 * 2 * 2
+    for condition in ("clean", "perturbed"):
+        for agent in ("sweep", "random"):
+            assert sum(n.startswith(f"{condition}_{agent}_ep") for n in names) == 2

@@ -35,6 +35,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="confidence stop of random, sweep and greedy_eig")
     parser.add_argument("--live-timing-episodes", type=int, default=d.live_timing_episodes,
                         help="episodes per agent timed live with the CNN (0: table timing)")
+    parser.add_argument("--rerun-dir", type=Path, default=None, metavar="DIR",
+                        help="write rerun recordings here: CONDITION_AGENT_epNNNN_CLASS_correct|wrong.rrd")
+    parser.add_argument("--rerun-episodes", type=int, default=d.rerun_episodes, metavar="K",
+                        help="episodes recorded per agent and condition with --rerun-dir")
     parser.set_defaults(func=run)
 
 
@@ -43,7 +47,8 @@ def run(args: argparse.Namespace) -> int:
         agents=tuple(a for a in args.agents.split(",") if a), out_dir=args.out, episodes=args.episodes,
         seed=args.seed, cnn_dir=args.cnn, data_dir=args.data_dir, policy_dirs=tuple(args.policy),
         conditions=tuple(c for c in args.conditions.split(",") if c), stop_confidence=args.stop_confidence,
-        live_timing_episodes=args.live_timing_episodes, source=args.source)
+        live_timing_episodes=args.live_timing_episodes, rerun_dir=args.rerun_dir,
+        rerun_episodes=args.rerun_episodes, source=args.source)
     evaluate(config, table=source_table(args))
     print((Path(args.out) / "report.md").read_text())
     print(f"report: {Path(args.out) / 'report.json'}, {Path(args.out) / 'report.md'} and plots in {args.out}")
