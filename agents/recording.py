@@ -56,7 +56,7 @@ from agents.env import NUM_VIEWPOINTS, STOP_ACTION, VIEWPOINT_SPACING_DEG, Activ
 from agents.policies import Agent
 from models.belief import entropy
 from models.look_table import LookTable
-from sim.catalogue import DEBRIS_NAMES, PLATFORM_NAME, STANDING
+from sim.catalogue import DEBRIS_NAMES, PLATFORM_NAME, POSES, STANDING
 from sim.physics import FlsPhysics
 from sim.scene import SceneLabel, SonarScene
 from sonar_render import SonarConfig
@@ -271,9 +271,11 @@ def viewpoint_azimuths_deg(phi_deg: float) -> np.ndarray:
 
 
 def sequence_object(sequence_id: str) -> tuple[str | None, str]:
-    """(catalogue object or None, pose) of a turntable sequence id ``<object>/<crop>-<pose>``."""
+    """(catalogue object or None, pose) of a sequence id ``<object>/<crop>-<pose>[<draw tag>]``
+    (real sequences, or synthetic ones whose pose carries a draw tag such as ``standingab``)."""
     object_name, _, crop_pose = sequence_id.partition("/")
-    pose = crop_pose.rpartition("-")[2] or STANDING
+    named = crop_pose.rpartition("-")[2]
+    pose = next((p for p in POSES if named.startswith(p)), STANDING)
     return (object_name if object_name in DEBRIS_NAMES else None), pose
 
 
