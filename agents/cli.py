@@ -21,6 +21,7 @@ COMMAND_MODULES = [
     "agents.commands.episode",
     "agents.commands.render",
     "agents.commands.synthetic",
+    "agents.commands.experiment",
 ]
 
 

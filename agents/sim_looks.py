@@ -30,8 +30,10 @@ def synthetic_dir(config: SyntheticConfig, root: Path = DEFAULT_SIM_ROOT) -> Pat
     return Path(root) / f"synthetic-{config.config_hash}"
 
 
-def sim_look_table(cnn_dir: Path, targets: SyntheticConfig = SIM_EPISODE_TARGETS,
+def sim_look_table(cnn_dir: Path, targets: SyntheticConfig | None = None,
                    root: Path = DEFAULT_SIM_ROOT, progress: bool = True) -> LookTable:
-    """The look table of the CNN in `cnn_dir` over the sim targets (rendered and built when missing)."""
+    """The look table of the CNN in `cnn_dir` over the sim targets (None: `SIM_EPISODE_TARGETS`),
+    rendered and built when missing."""
+    targets = targets if targets is not None else SIM_EPISODE_TARGETS
     data_dir = generate(targets, synthetic_dir(targets, root), progress=progress)
     return load_or_build_look_table(cnn_dir, data_dir=data_dir, progress=progress, other_data=True)

@@ -88,9 +88,9 @@ class SyntheticConfig:
     """Sonar preset (sonar_render.PRESETS)."""
     fan_width_px: int = 512
     """Fan image width; with the 2 m range window this gives about 2-4 mm pixels, like the real crops."""
-    crop: CropSpec = CropSpec()
+    crop: CropSpec = dataclasses.field(default_factory=CropSpec)
     """How looks are cut out around the target."""
-    randomisation: Randomisation = Randomisation()
+    randomisation: Randomisation = dataclasses.field(default_factory=Randomisation)
     """Domain randomisation ranges."""
     seed: int = 0
     """Seeds every draw and frame."""

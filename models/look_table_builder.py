@@ -43,8 +43,6 @@ def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draw
                      progress: bool = True, other_data: bool = False) -> LookTable:
     checkpoint = Path(cnn_dir) / "cnn.pt"
     payload = load_checkpoint(checkpoint)
-    if payload["train_config"]["split"] != "sector" or len(payload["crossfit_state_dicts"]) != 2:
-        raise ValueError(f"{checkpoint}: the look table needs a CNN trained with --split sector (cross-fitted)")
     task = Task(payload["train_config"]["grouping"], payload["train_config"]["crop"])
     dataset = TurntableDataset.open(resolve_data_dir(data_dir), task)
     if list(dataset.class_names) != payload["class_names"]:
@@ -54,6 +52,8 @@ def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draw
     if not same_data and not other_data:
         raise ValueError(f"{checkpoint}: trained on other data (manifest {payload['data_manifest_hash']}, "
                          f"now {manifest_hash})")
+    if same_data and (payload["train_config"]["split"] != "sector" or len(payload["crossfit_state_dicts"]) != 2):
+        raise ValueError(f"{checkpoint}: the look table needs a CNN trained with --split sector (cross-fitted)")
     deployed = build_model(payload["cnn_config"], payload["state_dict"])
     folds = [build_model(payload["cnn_config"], s) for s in payload["crossfit_state_dicts"]]
     temperature = payload["temperature"]
@@ -76,7 +76,7 @@ def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draw
         model_of_frame = np.where((partition == TRAIN) & same_data, fold, -1)
         logits = np.zeros((len(frames), 1 + perturbed_draws, len(dataset.class_names)))
         with torch.inference_mode():
-            for m, model in ((-1, deployed), (0, folds[0]), (1, folds[1])):
+            for m, model in ((-1, deployed), *enumerate(folds)):
                 sel = np.flatnonzero(model_of_frame == m)
                 if sel.size:
                     batch = torch.from_numpy(views[sel].reshape(-1, 1, 64, 64))

@@ -33,7 +33,7 @@ class SimTarget:
     """Catalogue (dataset folder) name."""
     pose: str = STANDING
     """``standing`` or ``sideways``."""
-    layout: TargetLayout = TargetLayout(0.0, (0.0, 0.0), 0.0)
+    layout: TargetLayout = dataclasses.field(default_factory=lambda: TargetLayout(0.0, (0.0, 0.0), 0.0))
     """Yaw, position offset and altitude change of the draw."""
     distance_m: float = 3.0
     """Radius of the viewpoint circle."""

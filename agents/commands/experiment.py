@@ -1,0 +1,55 @@
+"""``active-fls experiment sim2real``: sim-only, real-only and sim-pretrained CNNs on the real test
+sectors, and a PPO policy trained in sim evaluated on real episodes (resumable)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+from agents.commands.common import DEFAULT_CNN_DIR, add_data_dir
+from agents.sim2real import QUICK, SHOTS, Sim2RealConfig, Sim2RealExperiment
+from models.paths import resolve_data_dir
+
+EXPERIMENTS = ("sim2real",)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    defaults = Sim2RealConfig()
+    parser = subparsers.add_parser("experiment", help="run a named experiment (sim2real)",
+                                   description=__doc__.splitlines()[0])
+    parser.add_argument("name", choices=EXPERIMENTS)
+    parser.add_argument("--out", type=Path, required=True, help="experiment folder (reruns resume from it)")
+    add_data_dir(parser)
+    parser.add_argument("--seeds", type=int, default=None, help=f"seeds per arm (default {defaults.seeds})")
+    parser.add_argument("--shots", default=None, help=f"comma-separated k values from {','.join(SHOTS)}")
+    parser.add_argument("--policy-timesteps", type=int, default=None,
+                        help=f"PPO steps of the sim-trained policy (default {defaults.policy_timesteps}; 0 skips it)")
+    parser.add_argument("--real-cnn", type=Path, default=DEFAULT_CNN_DIR,
+                        help="real CNN folder whose beliefs the sim-trained policy is also evaluated with")
+    parser.add_argument("--sim-root", type=Path, default=None,
+                        help="where the synthetic sets are rendered (default OUT/synthetic)")
+    parser.add_argument("--quick", action="store_true", help="tiny smoke-test budget (meaningless numbers)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = QUICK if args.quick else Sim2RealConfig()
+    overrides = {}
+    if args.seeds is not None:
+        overrides["seeds"] = args.seeds
+    if args.shots is not None:
+        overrides["shots"] = tuple(k for k in args.shots.split(",") if k)
+    if args.policy_timesteps is not None:
+        overrides["policy_timesteps"] = args.policy_timesteps
+    config = dataclasses.replace(config, **overrides)
+    experiment = Sim2RealExperiment(config, args.out, resolve_data_dir(args.data_dir),
+                                    args.sim_root or Path(args.out) / "synthetic", real_cnn_dir=args.real_cnn)
+    summary = experiment.run()
+    print(json.dumps({"arms": summary["arms"], "chance": summary["chance"]}, indent=2))
+    if summary["active"] is not None:
+        for name, agents in summary["active"]["results"].items():
+            print(name, {agent: round(m["final_accuracy"], 3) for agent, m in agents.items()})
+    print(f"results: {Path(args.out) / 'sim2real.json'}, plot {Path(args.out) / 'sim2real.png'}")
+    return 0

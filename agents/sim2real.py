@@ -1,0 +1,375 @@
+"""The sim-to-real experiment: does pretraining on rendered sonar help recognise real debris?
+
+Arms, each over ``seeds`` seeds, all scored as single-look accuracy on the real sector-split TEST
+frames (even sectors, guard bands dropped; models/splits.py):
+
+- ``real_only`` at k: a fresh CNN trained on k real images per object, drawn from the training
+  (odd) sectors of that object's sequences, for k in ``shots`` (``all``: every training frame);
+- ``sim_only``: a CNN trained on a domain-randomised synthetic set alone (agents/synthetic.py);
+- ``sim_pretrained`` at k: that sim CNN fine-tuned on the same k real images as ``real_only``.
+
+Every fit runs a fixed number of optimiser steps (no early stopping, so no test or validation
+frame steers training) with the augmentation of models/train_cnn.py. Each arm/seed result is
+cached as ``DIR/results/<arm>-<k>-seed<s>.json`` with the config hash, and each sim CNN as
+``DIR/models/sim-seed<s>.pt``, so an interrupted run resumes where it stopped.
+
+Active recognition (``DIR/active/``): the seed-0 sim CNN, calibrated on a held-out synthetic
+set, becomes a checkpoint ``DIR/active/sim_cnn/cnn.pt``; a ``proposed`` PPO policy is trained on
+the look table of that held-out sim set (sim episodes only) and evaluated, beside greedy_eig,
+sweep and all_views, on real test episodes, (a) with the sim CNN's beliefs (a system trained
+entirely in sim) and (b) with a real CNN's beliefs when one is given (policy transfer alone).
+
+Outputs: ``DIR/sim2real.json`` (``{"arms": {...}, ...}``, the schema of issue 6 plus details),
+``DIR/sim2real.png`` (accuracy against k per arm).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from agents.plots import write_atomic
+from agents.synthetic import SyntheticConfig, generate
+from models.calibration import fit_temperature, softmax
+from models.cnn import build_model, config_dict, load_checkpoint, save_checkpoint
+from models.preprocess import preprocess
+from models.splits import TEST, TRAIN
+from models.train_cnn import CNNTrainConfig, FrameSet, fit, load_frames, predict_logits
+from models.turntable import Task, TurntableDataset
+
+ARMS = ("real_only", "sim_only", "sim_pretrained")
+SHOTS = ("5", "10", "30", "all")
+"""Real images per object of the few-shot arms (``all``: every training-sector frame)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Sim2RealConfig:
+    """One sim-to-real experiment (every knob; its hash keys the cached results)."""
+
+    seeds: int = 3
+    """Seeds per arm (0..seeds-1): the k-shot draw, the init and the augmentation."""
+    shots: tuple[str, ...] = SHOTS
+    """k values of real_only and sim_pretrained."""
+    synthetic: SyntheticConfig = dataclasses.field(
+        default_factory=lambda: SyntheticConfig(per_object=6, frames=48, seed=0))
+    """The sim training set."""
+    heldout_synthetic: SyntheticConfig = dataclasses.field(
+        default_factory=lambda: SyntheticConfig(per_object=2, frames=64, seed=1))
+    """Sim targets the sim CNN never fits: its temperature and the sim PPO episodes."""
+    cnn: CNNTrainConfig = dataclasses.field(
+        default_factory=lambda: CNNTrainConfig(width=16, batch_size=64, learning_rate=3e-3, threads=1))
+    """Architecture, optimiser and augmentation of every fit."""
+    sim_steps: int = 500
+    """Optimiser steps of sim training."""
+    real_steps: int = 150
+    """Optimiser steps of real-only training, at every k."""
+    finetune_steps: int = 150
+    """Optimiser steps of fine-tuning the sim CNN, at every k."""
+    finetune_learning_rate: float = 1e-3
+    """Peak learning rate of fine-tuning (lower than from scratch)."""
+    policy_timesteps: int = 30_000
+    """PPO env steps of the sim-trained policy (0 skips the active-recognition part)."""
+    policy_episodes: int = 1000
+    """Real test episodes of the active-recognition evaluation."""
+    perturbed_draws: int = 1
+    """Perturbed draws per frame in the active part's look tables (the evaluation is clean)."""
+
+    def __post_init__(self) -> None:
+        if self.seeds < 1:
+            raise ValueError(f"seeds must be >= 1, got {self.seeds}")
+        unknown = set(self.shots) - set(SHOTS)
+        if unknown:
+            raise ValueError(f"unknown shots {sorted(unknown)}; choose from {SHOTS}")
+        for name in ("sim_steps", "real_steps", "finetune_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+    def to_json(self) -> dict:
+        return json.loads(json.dumps(dataclasses.asdict(self), default=str))
+
+    @property
+    def config_hash(self) -> str:
+        return hashlib.sha256(json.dumps(self.to_json(), sort_keys=True).encode()).hexdigest()[:16]
+
+
+QUICK = Sim2RealConfig(
+    seeds=1,
+    shots=("5", "all"),
+    synthetic=SyntheticConfig(per_object=1, frames=16, seed=0),
+    heldout_synthetic=SyntheticConfig(per_object=1, frames=32, seed=1),
+    cnn=CNNTrainConfig(width=4, batch_size=32, threads=1),
+    sim_steps=4,
+    real_steps=4,
+    finetune_steps=4,
+    policy_timesteps=256,
+    policy_episodes=20,
+)
+"""A smoke-test preset (seconds, meaningless numbers)."""
+
+
+def _epochs_for(steps: int, images: int, batch_size: int) -> int:
+    """Whole epochs closest to `steps` optimiser steps over `images` images (at least one)."""
+    return max(1, round(steps / max(1, int(np.ceil(images / batch_size)))))
+
+
+def k_shot_indices(frames: FrameSet, k: str, rng: np.random.Generator) -> np.ndarray:
+    """k training-sector frames per class, uniformly from all of its sequences (``all``: every one)."""
+    pool = np.flatnonzero(frames.partition == TRAIN)
+    if k == "all":
+        return pool
+    picks = []
+    for label in np.unique(frames.labels[pool]):
+        candidates = pool[frames.labels[pool] == label]
+        picks.append(rng.choice(candidates, size=min(int(k), candidates.size), replace=False))
+    return np.sort(np.concatenate(picks))
+
+
+class Sim2RealExperiment:
+    """Runs (or resumes) the experiment of `config` into `out_dir`."""
+
+    def __init__(self, config: Sim2RealConfig, out_dir: Path, data_dir: Path, sim_root: Path,
+                 real_cnn_dir: Path | None = None, progress: bool = True) -> None:
+        self.config = config
+        self.out_dir = Path(out_dir)
+        self.data_dir = Path(data_dir)
+        self.sim_root = Path(sim_root)
+        self.real_cnn_dir = real_cnn_dir
+        self.progress = progress
+        self._real: FrameSet | None = None
+        self._sim: FrameSet | None = None
+        self._test_views: list[np.ndarray] | None = None
+        self._class_names: tuple[str, ...] = ()
+
+    # ----- data ------------------------------------------------------------------------------
+
+    def sim_dir(self, synthetic: SyntheticConfig) -> Path:
+        return self.sim_root / f"synthetic-{synthetic.config_hash}"
+
+    def _open(self, root: Path) -> TurntableDataset:
+        return TurntableDataset.open(root, Task(self.config.cnn.grouping, self.config.cnn.crop))
+
+    def real(self) -> FrameSet:
+        if self._real is None:
+            dataset = self._open(self.data_dir)
+            self._class_names = dataset.class_names
+            self._real = load_frames(dataset, "sector", 0)
+            test = np.flatnonzero(self._real.partition == TEST)
+            self._test_views = [preprocess(self._real.images[i]) for i in test]
+        return self._real
+
+    def sim(self) -> FrameSet:
+        if self._sim is None:
+            generate(self.config.synthetic, self.sim_dir(self.config.synthetic), progress=self.progress)
+            dataset = self._open(self.sim_dir(self.config.synthetic))
+            self.real()
+            if dataset.class_names != self._class_names:
+                raise ValueError(f"synthetic classes {dataset.class_names} differ from the real {self._class_names}")
+            self._sim = load_frames(dataset, "sector", 0)
+        return self._sim
+
+    def test_accuracy(self, model) -> float:
+        frames = self.real()
+        labels = frames.labels[frames.partition == TEST]
+        return float((predict_logits(model, self._test_views).argmax(1) == labels).mean())
+
+    # ----- cached fits ------------------------------------------------------------------------
+
+    def _result_path(self, arm: str, k: str | None, seed: int) -> Path:
+        return self.out_dir / "results" / f"{arm}-{k or 'sim'}-seed{seed}.json"
+
+    def _cached(self, path: Path) -> dict | None:
+        if path.is_file():
+            result = json.loads(path.read_text())
+            if result.get("config_hash") == self.config.config_hash:
+                return result
+        return None
+
+    def _store(self, path: Path, result: dict) -> dict:
+        result = dict(result, config_hash=self.config.config_hash)
+        write_atomic(path, json.dumps(result, indent=2).encode())
+        return result
+
+    def sim_model(self, seed: int):
+        """The sim CNN of `seed` (trained once, then loaded from DIR/models)."""
+        path = self.out_dir / "models" / f"sim-seed{seed}.pt"
+        sim = self.sim()
+        cfg = self.config
+        if path.is_file():
+            saved = torch.load(path, map_location="cpu", weights_only=False)
+            if saved["config_hash"] == cfg.config_hash:
+                return build_model(saved["cnn_config"], saved["state_dict"])
+        index = np.arange(len(sim.labels))
+        epochs = _epochs_for(cfg.sim_steps, index.size, cfg.cnn.batch_size)
+        model = fit(sim, index, None, len(self._class_names), cfg.cnn, seed=1000 + seed, epochs=epochs,
+                    desc=f"sim cnn seed {seed}").model
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_checkpoint(path, {"config_hash": cfg.config_hash, "cnn_config": config_dict(model.config),
+                               "state_dict": model.state_dict()})
+        return model
+
+    def run_arm(self, arm: str, k: str | None, seed: int) -> dict:
+        path = self._result_path(arm, k, seed)
+        cached = self._cached(path)
+        if cached is not None:
+            return cached
+        cfg = self.config
+        started = time.perf_counter()
+        if arm == "sim_only":
+            model = self.sim_model(seed)
+            images = len(self.sim().labels)
+        else:
+            real = self.real()
+            index = k_shot_indices(real, k, np.random.default_rng([seed, SHOTS.index(k)]))
+            images = int(index.size)
+            if arm == "real_only":
+                epochs = _epochs_for(cfg.real_steps, index.size, cfg.cnn.batch_size)
+                model = fit(real, index, None, len(self._class_names), cfg.cnn, seed=seed, epochs=epochs,
+                            desc=f"real k={k} seed {seed}").model
+            else:
+                init = self.sim_model(seed).state_dict()
+                tune = dataclasses.replace(cfg.cnn, learning_rate=cfg.finetune_learning_rate)
+                epochs = _epochs_for(cfg.finetune_steps, index.size, cfg.cnn.batch_size)
+                model = fit(real, index, None, len(self._class_names), tune, seed=seed, epochs=epochs,
+                            desc=f"fine-tune k={k} seed {seed}", init_state_dict=init).model
+        return self._store(path, {"arm": arm, "k": k, "seed": seed, "train_images": images,
+                                  "test_accuracy": self.test_accuracy(model),
+                                  "seconds": round(time.perf_counter() - started, 1)})
+
+    # ----- the active-recognition part ---------------------------------------------------------
+
+    def sim_cnn_checkpoint(self) -> Path:
+        """The seed-0 sim CNN as a look-table checkpoint, calibrated on the held-out sim set."""
+        cnn_dir = self.out_dir / "active" / "sim_cnn"
+        checkpoint = cnn_dir / "cnn.pt"
+        heldout_dir = generate(self.config.heldout_synthetic, self.sim_dir(self.config.heldout_synthetic),
+                               progress=self.progress)
+        if checkpoint.is_file():
+            if load_checkpoint(checkpoint).get("experiment_hash") == self.config.config_hash:
+                return cnn_dir
+        model = self.sim_model(0)
+        train = self.sim()
+        heldout = load_frames(self._open(heldout_dir), "sector", 0)
+        logits = predict_logits(model, [preprocess(image) for image in heldout.images])
+        temperature = fit_temperature(logits, heldout.labels)
+        classes = len(self._class_names)
+        counts = np.full((classes, classes), 0.5)  # additive smoothing: no outcome impossible
+        np.add.at(counts, (heldout.labels, softmax(logits, temperature).argmax(1)), 1.0)
+        save_checkpoint(checkpoint, {
+            "cnn_config": config_dict(model.config),
+            "state_dict": model.state_dict(),
+            "crossfit_state_dicts": [],
+            "class_names": list(self._class_names),
+            "class_prior": np.bincount(train.labels, minlength=classes) / len(train.labels),
+            "temperature": temperature,
+            "heldout_confusion": counts / counts.sum(1, keepdims=True),
+            "data_manifest_hash": self._open(self.sim_dir(self.config.synthetic)).manifest_hash(),
+            "train_config": dataclasses.asdict(self.config.cnn),
+            "experiment_hash": self.config.config_hash,
+        })
+        return cnn_dir
+
+    def active(self) -> dict:
+        """Train a PPO policy on sim episodes; evaluate it and baselines on real test episodes."""
+        from agents.evaluation import EvaluateConfig, evaluate
+        from agents.ppo import TrainConfig, train_policy
+        from models.look_table_builder import load_or_build_look_table
+
+        cfg = self.config
+        active_dir = self.out_dir / "active"
+        cnn_dir = self.sim_cnn_checkpoint()
+        heldout_dir = self.sim_dir(cfg.heldout_synthetic)
+        sim_table = load_or_build_look_table(cnn_dir, heldout_dir, cfg.perturbed_draws, self.progress, other_data=True)
+        policy_dir = active_dir / "policy_sim"
+        train_policy(TrainConfig(agent="proposed", out_dir=policy_dir, cnn_dir=cnn_dir, data_dir=heldout_dir,
+                                 timesteps=cfg.policy_timesteps, seed=0, n_envs=4, n_steps=64, batch_size=64,
+                                 checkpoint_every=max(cfg.policy_timesteps // 2, 1), bench_steps=200),
+                     table=sim_table)
+        agents = ("proposed", "greedy_eig", "sweep", "all_views")
+        tables = {
+            "sim_episodes": sim_table,
+            "real_episodes_sim_cnn": load_or_build_look_table(cnn_dir, self.data_dir, cfg.perturbed_draws,
+                                                              self.progress, other_data=True),
+        }
+        if self.real_cnn_dir is not None and (Path(self.real_cnn_dir) / "cnn.pt").is_file():
+            tables["real_episodes_real_cnn"] = load_or_build_look_table(
+                Path(self.real_cnn_dir), self.data_dir, cfg.perturbed_draws, self.progress)
+        results = {}
+        for name, table in tables.items():
+            report = evaluate(EvaluateConfig(
+                agents=agents, out_dir=active_dir / name, episodes=cfg.policy_episodes, seed=0,
+                cnn_dir=cnn_dir, policy_dirs=(("proposed", policy_dir),), conditions=("clean",),
+                live_timing_episodes=0, warmup_episodes=0, source="sim" if name == "sim_episodes" else "turntable"),
+                table=table)
+            results[name] = {agent: {key: m[key] for key in ("final_accuracy", "accuracy_by_observations",
+                                                              "mean_observations", "steps_to_90")}
+                             for agent, m in report["conditions"]["clean"]["agents"].items()}
+        return {"policy_dir": str(policy_dir), "policy_timesteps": cfg.policy_timesteps,
+                "episodes": cfg.policy_episodes, "condition": "clean", "results": results}
+
+    # ----- everything ---------------------------------------------------------------------------
+
+    def run(self) -> dict:
+        cfg = self.config
+        torch.set_num_threads(cfg.cnn.threads)
+        jobs = [("sim_only", None, s) for s in range(cfg.seeds)]
+        jobs += [(arm, k, s) for s in range(cfg.seeds) for k in cfg.shots for arm in ("real_only", "sim_pretrained")]
+        results = [self.run_arm(arm, k, s) for arm, k, s in tqdm(jobs, desc="sim2real arms", disable=not self.progress)]
+        self.real()
+        summary: dict = {"arms": {"real_only": {}, "sim_pretrained": {}}}
+        for arm in ("real_only", "sim_pretrained"):
+            for k in cfg.shots:
+                summary["arms"][arm][k] = _mean_std([r["test_accuracy"] for r in results if r["arm"] == arm and r["k"] == k])
+        summary["arms"]["sim_only"] = _mean_std([r["test_accuracy"] for r in results if r["arm"] == "sim_only"])
+        summary["chance"] = 1.0 / len(self._class_names)
+        summary["per_seed"] = results
+        summary["active"] = self.active() if cfg.policy_timesteps > 0 else None
+        summary["config"] = cfg.to_json()
+        summary["config_hash"] = cfg.config_hash
+        summary["test_frames"] = int((self.real().partition == TEST).sum())
+        write_atomic(self.out_dir / "sim2real.json", json.dumps(summary, indent=2).encode())
+        plot_sim2real(summary, self.out_dir / "sim2real.png")
+        return summary
+
+
+def _mean_std(values: list[float]) -> dict:
+    return {"mean": float(np.mean(values)), "std": float(np.std(values)), "seeds": len(values)}
+
+
+def plot_sim2real(summary: dict, path: Path) -> None:
+    """Accuracy on the real test frames against real images per object, one line per arm."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    arms = summary["arms"]
+    shots = list(arms["real_only"])
+    x = np.arange(len(shots))
+    figure, axis = plt.subplots(figsize=(5.5, 3.8))
+    for arm, style in (("real_only", "o-"), ("sim_pretrained", "s-")):
+        mean = np.array([arms[arm][k]["mean"] for k in shots])
+        std = np.array([arms[arm][k]["std"] for k in shots])
+        axis.errorbar(x, mean, yerr=std, fmt=style, capsize=3, label=arm)
+    sim = arms["sim_only"]
+    axis.axhspan(sim["mean"] - sim["std"], sim["mean"] + sim["std"], color="tab:green", alpha=0.2)
+    axis.axhline(sim["mean"], color="tab:green", label="sim_only (k = 0)")
+    axis.axhline(summary["chance"], color="grey", linestyle=":", label="chance")
+    axis.set_xticks(x, shots)
+    axis.set_xlabel("real training images per object (k)")
+    axis.set_ylabel("single-look accuracy, real test sectors")
+    axis.set_ylim(0, 1)
+    axis.legend(fontsize=8)
+    figure.tight_layout()
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=110)
+    plt.close(figure)
+    write_atomic(path, buffer.getvalue())
