@@ -30,6 +30,7 @@ from agents.metrics import EpisodeLog, summarize
 from agents.plots import plot_accuracy_curves, plot_timing, plot_trajectories, write_atomic
 from agents.ppo import DEFAULT_POLICY_ROOT
 from agents.policies import DEFAULT_STOP_CONFIDENCE, POLICY_AGENTS, Agent, AgentContext, make_agent
+from agents.pomcp import PlanningBudget, plot_budget_curve
 from models.look_table import LookTable, SequenceLooks
 from models.paths import RUNS_DIR
 
@@ -57,6 +58,9 @@ class EvaluateConfig:
     policy_dirs: tuple[tuple[str, Path], ...] = ()
     """(name, folder) of trained policies; proposed/model_free default to runs/demo/ppo/NAME.
     A name not in ``agents`` is evaluated too (ablations)."""
+    pomcp_budgets: tuple[str, ...] = ()
+    """POMCP budgets per decision (``"200"`` simulations or ``"20ms"``): each adds an agent
+    ``pomcp@BUDGET`` and the plot ``pomcp_budget.png`` of accuracy and decision time."""
     conditions: tuple[str, ...] = tuple(CONDITIONS)
     """Conditions to run (clean, perturbed)."""
     radius_m: float = DEFAULT_RADIUS_M
@@ -87,6 +91,8 @@ class EvaluateConfig:
         unknown = set(self.conditions) - set(CONDITIONS)
         if unknown:
             raise ValueError(f"unknown conditions {sorted(unknown)}; known: {list(CONDITIONS)}")
+        for budget in self.pomcp_budgets:
+            PlanningBudget.parse(budget)
 
     def policy_dir(self, name: str) -> Path | None:
         given = dict(self.policy_dirs)
@@ -96,7 +102,13 @@ class EvaluateConfig:
 
     @property
     def all_agents(self) -> tuple[str, ...]:
-        return tuple(self.agents) + tuple(n for n, _ in self.policy_dirs if n not in self.agents)
+        named = tuple(self.agents) + tuple(n for n, _ in self.policy_dirs if n not in self.agents)
+        return named + tuple(n for n in self.budget_agents if n not in named)
+
+    @property
+    def budget_agents(self) -> tuple[str, ...]:
+        """``pomcp@BUDGET`` per entry of ``pomcp_budgets``."""
+        return tuple(f"pomcp@{budget}" for budget in self.pomcp_budgets)
 
 
 class Perceiver(Protocol):
@@ -282,6 +294,9 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
     if trajectory_logs:
         plot_trajectories([(f"{trajectory_agent}: {t}", log) for t, log in _pick_trajectories(trajectory_logs)],
                           table.class_names, out_dir / "trajectories.png")
+    if config.pomcp_budgets:
+        plot_budget_curve({c: v["agents"] for c, v in report["conditions"].items()}, config.budget_agents,
+                          out_dir / "pomcp_budget.png")
     return report
 
 

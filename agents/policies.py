@@ -20,7 +20,7 @@ This module owns the interface, the registry and the heuristic baselines (``gree
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Protocol
 
@@ -58,6 +58,9 @@ class AgentContext:
     """Confidence stop of the heuristic agents."""
     policy_dir: Path | None = None
     """Trained policy folder (PPO agents)."""
+    planning_budget: str | None = None
+    """Planner budget per decision, ``"N"`` simulations or ``"Tms"`` milliseconds (None: the
+    planner's default); ``make_agent("pomcp@200", ...)`` sets it from the name."""
 
 
 def _nearest_unvisited(viewpoint: int, visited: np.ndarray) -> int:
@@ -161,6 +164,12 @@ def _make_ppo(context: AgentContext) -> Agent:
     return PPOAgent.load(context.policy_dir)
 
 
+def _make_pomcp(context: AgentContext) -> Agent:
+    from agents.pomcp import make_pomcp_agent  # local: agents.pomcp imports this module
+
+    return make_pomcp_agent(context)
+
+
 AGENT_FACTORIES: dict[str, AgentFactory] = {
     "proposed": _make_ppo,
     "model_free": _make_ppo,
@@ -168,6 +177,7 @@ AGENT_FACTORIES: dict[str, AgentFactory] = {
     "random": lambda c: RandomAgent(c.stop_confidence),
     "sweep": lambda c: SweepAgent(c.stop_confidence),
     "all_views": lambda c: SweepAgent(None, name="all_views"),
+    "pomcp": _make_pomcp,
 }
 """Agent name -> factory. Names of trained policies (``proposed``, ``model_free`` and any
 ablation name evaluated with ``--policy NAME=DIR``) go through the PPO factory."""
@@ -177,8 +187,14 @@ POLICY_AGENTS = ("proposed", "model_free")
 
 
 def make_agent(name: str, context: AgentContext) -> Agent:
-    """Build a registered agent; a name with a ``policy_dir`` but no entry is a PPO policy."""
-    factory = AGENT_FACTORIES.get(name)
+    """Build a registered agent; a name with a ``policy_dir`` but no entry is a PPO policy.
+    ``NAME@BUDGET`` (e.g. ``pomcp@200``) builds NAME with ``planning_budget=BUDGET``."""
+    base, sep, budget = name.partition("@")
+    if sep and base in AGENT_FACTORIES:
+        context = replace(context, planning_budget=budget)
+    else:
+        base = name
+    factory = AGENT_FACTORIES.get(base)
     if factory is None:
         if context.policy_dir is None:
             raise ValueError(f"unknown agent {name!r}; known: {', '.join(AGENT_FACTORIES)}")

@@ -33,6 +33,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--conditions", default=",".join(d.conditions), help=f"subset of {','.join(CONDITIONS)}")
     parser.add_argument("--stop-confidence", type=float, default=d.stop_confidence,
                         help="confidence stop of random, sweep and greedy_eig")
+    parser.add_argument("--pomcp-budgets", default="",
+                        help="comma-separated POMCP budgets per decision, N simulations or Tms (e.g. 50,200,800): "
+                             "one agent row pomcp@BUDGET each, and pomcp_budget.png")
     parser.add_argument("--live-timing-episodes", type=int, default=d.live_timing_episodes,
                         help="episodes per agent timed live with the CNN (0: table timing)")
     parser.add_argument("--rerun-dir", type=Path, default=None, metavar="DIR",
@@ -47,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
         agents=tuple(a for a in args.agents.split(",") if a), out_dir=args.out, episodes=args.episodes,
         seed=args.seed, cnn_dir=args.cnn, data_dir=args.data_dir, policy_dirs=tuple(args.policy),
         conditions=tuple(c for c in args.conditions.split(",") if c), stop_confidence=args.stop_confidence,
+        pomcp_budgets=tuple(b for b in args.pomcp_budgets.split(",") if b),
         live_timing_episodes=args.live_timing_episodes, rerun_dir=args.rerun_dir,
         rerun_episodes=args.rerun_episodes, source=args.source)
     evaluate(config, table=source_table(args))

@@ -1,0 +1,400 @@
+"""POMCP / PO-UCT over exact histogram beliefs: the model-based baseline of issue 5.
+
+## The POMDP
+
+| element | definition |
+| --- | --- |
+| hidden state | the target's class x in {0..C-1}; constant over the episode |
+| agent state (known) | current viewpoint v in 0..7 and the visited set M (8-bit mask) |
+| actions | ``k`` in 0..7 with k not in M: move the shortest arc to viewpoint k and look; ``8`` (``STOP_ACTION``): stop and declare argmax_x b(x) |
+| observation | after a look, z = the CNN's predicted class (argmax of its posterior), with P(z \\| x) = ``LookTable.confusion[x, z]`` (estimated on held-out cross-fitted frames, additively smoothed, so no z is impossible) |
+| belief | exact histogram b(x); after a look with outcome z, b'(x) = b(x) C[x, z] / sum_y b(y) C[y, z] |
+| termination | at stop, or after the look that completes M (all 8 seen), exactly as in the env |
+| discount | ``discount`` (default 1: the env's return and PPO's ``gamma`` are undiscounted) |
+
+Rewards are the env's (:class:`agents.env.RewardWeights`, ``radius_m``), term by term:
+
+| term | in the planner |
+| --- | --- |
+| ``reward_move`` + ``reward_look`` | ``-(move_per_m * arc_length_m(v, k, radius_m) + look)`` per look |
+| ``reward_info`` | ``info * (H(b) - H(b'))`` per look, entropy in nats of the belief before and after |
+| ``reward_class`` | at stop or after the 8th look: ``correct * max_x b(x) + wrong * (1 - max_x b(x))`` |
+
+The class term is the env's R_class in expectation over the hidden class under the node's
+belief: the planner scores the declaration of argmax b exactly instead of sampling a class and
+scoring the sample (the same expectation, without its variance). ``reward_invalid`` cannot
+arise (the planner only picks allowed actions).
+
+The observation model does not depend on the viewpoint. Under the sector protocol it cannot
+in its marginal: viewpoint k of an episode sits at azimuth phi + 45 k with phi uniform over
+the test sectors, a set that a 45-degree rotation maps onto itself, so every k (and every
+offset from the start) shows the same distribution of frames and P(z | x, k) = P(z | x). What
+a viewpoint offset could carry is the dependence *between* looks of one episode (opposite sides
+of a symmetric object look alike); the env's belief fuses looks as independent, and so does
+this model (``agents/pomcp.py`` measurements in the issue 5 report quantify the dependence).
+
+The root belief is the env's real belief (``DecisionState.belief``, the shared update of
+:func:`models.belief.update_belief` over the CNN's soft posteriors). Inside the tree beliefs
+move through the confusion model above. The tree is rebuilt at every decision: the real
+observation is a soft posterior, not a tree branch, so no subtree would match the new root.
+
+## The planner
+
+PO-UCT (Silver and Veness 2010, POMCP with the particle filter replaced by the exact belief each
+node stores). A simulation samples a class x ~ b_root and descends: at a node, UCB1 picks among
+allowed actions, ``Q(a) + exploration * sqrt(ln N / N(a))``, untried actions first (nearest
+first); a look draws z ~ C[x, :] and follows or creates the child node (h, a, z) with its belief,
+entropy and stop value. One node is added per simulation; from it a rollout plays the default
+policy (stop once max b >= ``rollout_confidence``, else look at the nearest unvisited
+viewpoint) to the end, and the return is backed up as running means. The stop action's value is
+exact at creation and needs no child. After the budget (``simulations`` per decision, or
+``time_ms`` of wall clock) the root action with the highest Q is taken.
+
+Speed: node statistics live in preallocated numpy tables that are reused across decisions
+(grown by doubling under a time budget); children are found in a dict keyed by (node, action,
+z); all random numbers of a batch of simulations (the sampled class and the outcome of every
+look) are drawn in one vectorised call from the agent's ``numpy.random.Generator``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.env import NUM_VIEWPOINTS, STOP_ACTION, DecisionState, RewardWeights, arc_length_m
+from agents.policies import DEFAULT_STOP_CONFIDENCE, AgentContext, _nearest_unvisited
+from models.belief import TINY
+
+NUM_ACTIONS = NUM_VIEWPOINTS + 1
+FULL_MASK = (1 << NUM_VIEWPOINTS) - 1
+DEFAULT_SIMULATIONS = 200
+"""Simulations per decision when no budget is named."""
+DEFAULT_EXPLORATION = 1.0
+"""UCB constant; returns span about correct - wrong = 2, rewards per look are ~0.02."""
+_BATCH = 64
+"""Random streams drawn per vectorised call."""
+
+
+@dataclass(frozen=True)
+class PlanningBudget:
+    """What the planner may spend per decision: a number of simulations or of milliseconds."""
+
+    simulations: int | None = DEFAULT_SIMULATIONS
+    """Simulations per decision (None: limited by ``time_ms`` only)."""
+    time_ms: float | None = None
+    """Wall-clock milliseconds per decision (None: limited by ``simulations`` only)."""
+
+    def __post_init__(self) -> None:
+        if (self.simulations is None) == (self.time_ms is None):
+            raise ValueError("a planning budget names exactly one of simulations or time_ms")
+        if self.simulations is not None and self.simulations < 1:
+            raise ValueError(f"simulations must be >= 1, got {self.simulations}")
+        if self.time_ms is not None and not self.time_ms > 0:
+            raise ValueError(f"time_ms must be positive, got {self.time_ms}")
+
+    @classmethod
+    def parse(cls, text: str) -> "PlanningBudget":
+        """``"200"`` = 200 simulations, ``"20ms"`` = 20 milliseconds."""
+        match = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*(ms)?\s*", text)
+        if match is None:
+            raise ValueError(f"a planning budget is N (simulations) or Tms (milliseconds), got {text!r}")
+        if match.group(2):
+            return cls(simulations=None, time_ms=float(match.group(1)))
+        if "." in match.group(1):
+            raise ValueError(f"a number of simulations is a whole number, got {text!r}")
+        return cls(simulations=int(match.group(1)))
+
+    @property
+    def label(self) -> str:
+        """The text :meth:`parse` reads back."""
+        return str(self.simulations) if self.simulations is not None else f"{self.time_ms:g}ms"
+
+
+class POMCPPlanner:
+    """PO-UCT with exact beliefs on the POMDP of the module docstring.
+
+    Arguments: ``confusion`` (C, C) observation model P(z | x); ``radius_m`` and ``reward``
+    the env's circle and reward weights; ``budget`` per decision; ``exploration`` the UCB
+    constant; ``rollout_confidence`` the default policy's stop threshold on max b;
+    ``discount`` per step.
+    """
+
+    def __init__(self, confusion: np.ndarray, radius_m: float, reward: RewardWeights,
+                 budget: PlanningBudget, exploration: float = DEFAULT_EXPLORATION,
+                 rollout_confidence: float = DEFAULT_STOP_CONFIDENCE, discount: float = 1.0,
+                 common_random_numbers: bool = True) -> None:
+        confusion = np.asarray(confusion, dtype=np.float64)
+        if confusion.ndim != 2 or confusion.shape[0] != confusion.shape[1] or not np.all(np.isfinite(confusion)):
+            raise ValueError(f"confusion must be a finite square matrix, got shape {confusion.shape}")
+        if confusion.min() < 0 or not np.allclose(confusion.sum(axis=1), 1.0):
+            raise ValueError("confusion rows must be probability distributions")
+        if exploration < 0:
+            raise ValueError(f"exploration must be >= 0, got {exploration}")
+        if not 0 < discount <= 1:
+            raise ValueError(f"discount must lie in (0, 1], got {discount}")
+        if not 0 < rollout_confidence <= 1:
+            raise ValueError(f"rollout_confidence must lie in (0, 1], got {rollout_confidence}")
+        self.confusion = confusion
+        self.radius_m = float(radius_m)
+        self.reward = reward
+        self.budget = budget
+        self.exploration = float(exploration)
+        self.rollout_confidence = float(rollout_confidence)
+        self.discount = float(discount)
+        self.common_random_numbers = bool(common_random_numbers)
+        self.num_classes = confusion.shape[0]
+        self._likelihood_t = np.ascontiguousarray(confusion.T)  # [z] -> C[:, z]
+        self._cumulative = np.cumsum(confusion, axis=1)
+        self._cumulative[:, -1] = 1.0
+        # -(lambda_1 * arc + lambda_2) of a look from viewpoint i to j
+        self._look_reward = [[-(reward.move_per_m * arc_length_m(i, j, radius_m) + reward.look)
+                              for j in range(NUM_VIEWPOINTS)] for i in range(NUM_VIEWPOINTS)]
+        masks = range(1 << NUM_VIEWPOINTS)
+        visited = [np.array([(m >> k) & 1 for k in range(NUM_VIEWPOINTS)], dtype=bool) for m in masks]
+        self._nearest = [[_nearest_unvisited(v, visited[m]) for m in masks] for v in range(NUM_VIEWPOINTS)]
+        # allowed actions per mask, in the order untried actions are expanded (nearest first)
+        self._order = [[self._by_distance(v, visited[m]) for m in masks] for v in range(NUM_VIEWPOINTS)]
+        self._blocked = np.zeros((1 << NUM_VIEWPOINTS, NUM_ACTIONS))
+        for m in masks:
+            self._blocked[m, :NUM_VIEWPOINTS][visited[m]] = -np.inf
+        self._allocate(budget.simulations + 1 if budget.simulations is not None else 1024)
+        self._size = 0
+        self._children: dict[int, int] = {}
+        self.last_simulations = 0
+        """Simulations run by the latest :meth:`plan` call."""
+        self.last_root_q = np.zeros(NUM_ACTIONS)
+        """Q of each root action after the latest :meth:`plan` (0 where untried)."""
+        self.last_root_visits = np.zeros(NUM_ACTIONS)
+        """Simulations that started with each root action in the latest :meth:`plan`."""
+
+    # ----------------------------------------------------------------- tables
+    @staticmethod
+    def _by_distance(viewpoint: int, visited: np.ndarray) -> tuple[int, ...]:
+        """Unvisited viewpoints, nearest to ``viewpoint`` first (the rollout's tie rule)."""
+        visited, order = visited.copy(), []
+        while (nearest := _nearest_unvisited(viewpoint, visited)) != STOP_ACTION:
+            order.append(nearest)
+            visited[nearest] = True
+        return tuple(order)
+
+    def _allocate(self, capacity: int) -> None:
+        self._capacity = capacity
+        self._belief = np.empty((capacity, self.num_classes))
+        self._entropy = np.empty(capacity)
+        self._stop_value = np.empty(capacity)
+        self._viewpoint = np.empty(capacity, dtype=np.int64)
+        self._mask = np.empty(capacity, dtype=np.int64)
+        self._visits = np.zeros(capacity)
+        self._action_visits = np.zeros((capacity, NUM_ACTIONS))
+        self._q = np.zeros((capacity, NUM_ACTIONS))
+
+    def _grow(self) -> None:
+        old = (self._belief, self._entropy, self._stop_value, self._viewpoint, self._mask,
+               self._visits, self._action_visits, self._q)
+        size = self._capacity
+        self._allocate(2 * size)
+        for new, previous in zip((self._belief, self._entropy, self._stop_value, self._viewpoint, self._mask,
+                                  self._visits, self._action_visits, self._q), old):
+            new[:size] = previous
+
+    def _entropy_of(self, belief: np.ndarray) -> float:
+        return float(-(belief * np.log(np.maximum(belief, TINY))).sum())
+
+    def _class_value(self, confidence: float) -> float:
+        return self.reward.correct * confidence + self.reward.wrong * (1.0 - confidence)
+
+    def _new_node(self, belief: np.ndarray, viewpoint: int, mask: int) -> int:
+        node = self._size
+        if node == self._capacity:
+            self._grow()
+        self._size = node + 1
+        self._belief[node] = belief
+        self._entropy[node] = self._entropy_of(belief)
+        self._stop_value[node] = self._class_value(float(belief.max()))
+        self._viewpoint[node] = viewpoint
+        self._mask[node] = mask
+        self._visits[node] = 0.0
+        self._action_visits[node] = 0.0
+        self._q[node] = 0.0
+        return node
+
+    # ----------------------------------------------------------------- search
+    def plan(self, belief: np.ndarray, viewpoint: int, visited: np.ndarray, rng: np.random.Generator) -> int:
+        """The action to take from the real belief at ``viewpoint`` with ``visited`` (8,) bool."""
+        belief = np.asarray(belief, dtype=np.float64)
+        if belief.shape != (self.num_classes,):
+            raise ValueError(f"belief has shape {belief.shape}, expected ({self.num_classes},)")
+        mask = int(np.dot(np.asarray(visited, dtype=np.int64), 1 << np.arange(NUM_VIEWPOINTS)))
+        if mask == FULL_MASK:
+            return STOP_ACTION
+        self._size = 0
+        self._children = {}
+        root = self._new_node(belief / belief.sum(), int(viewpoint), mask)
+        cumulative_belief = np.cumsum(self._belief[root])
+        streams: list[list[int]] = []
+        limit = self.budget.simulations
+        deadline = None if self.budget.time_ms is None else time.perf_counter() + self.budget.time_ms / 1e3
+        done = 0
+        while (limit is None or done < limit) and (deadline is None or time.perf_counter() < deadline):
+            action = self._select(root, mask)
+            index = int(self._action_visits[root, action]) if self.common_random_numbers else done
+            if index >= len(streams):
+                streams.extend(self._draw_streams(cumulative_belief, rng))
+            self._simulate(root, action, streams[index])
+            done += 1
+        self.last_simulations = done
+        self.last_root_q = self._q[root].copy()
+        self.last_root_visits = self._action_visits[root].copy()
+        scores = self._q[root] + self._blocked[mask]
+        scores[self._action_visits[root] == 0] = -np.inf
+        return int(np.argmax(scores)) if np.isfinite(scores.max()) else STOP_ACTION
+
+    def _draw_streams(self, cumulative_belief: np.ndarray, rng: np.random.Generator) -> list[list[int]]:
+        """``_BATCH`` random streams: a class x ~ b_root each, and the outcome z ~ C[x, :] of
+        every look a simulation can take."""
+        states = np.minimum(np.searchsorted(cumulative_belief, rng.random(_BATCH), side="right"),
+                            self.num_classes - 1)
+        draws = rng.random((_BATCH, NUM_VIEWPOINTS - 1))
+        return (draws[:, :, None] > self._cumulative[states][:, None, :]).sum(axis=2).tolist()
+
+    def _child(self, node: int, action: int, outcome: int) -> tuple[int, float]:
+        """The child (node, action, z), created if new; and the look's reward."""
+        key = (node * NUM_ACTIONS + action) * self.num_classes + outcome
+        child = self._children.get(key)
+        viewpoint = int(self._viewpoint[node])
+        if child is None:
+            posterior = self._belief[node] * self._likelihood_t[outcome]
+            child = self._new_node(posterior / posterior.sum(), action, int(self._mask[node]) | (1 << action))
+            self._children[key] = child
+        reward = (self._look_reward[viewpoint][action]
+                  + self.reward.info * (self._entropy[node] - self._entropy[child]))
+        return child, reward
+
+    def _simulate(self, root: int, action: int, looks: list[int]) -> None:
+        """One simulation that starts with ``action`` at the root; ``looks[i]`` is the outcome
+        of its i-th look."""
+        path_nodes: list[int] = []
+        path_actions: list[int] = []
+        path_rewards: list[float] = []
+        node, depth = root, 0
+        leaf_value = 0.0
+        while True:
+            mask = int(self._mask[node])
+            if mask == FULL_MASK:  # the 8th look ended the episode: R_class
+                leaf_value = float(self._stop_value[node])
+                break
+            if depth:
+                action = self._select(node, mask)
+            path_nodes.append(node)
+            path_actions.append(action)
+            if action == STOP_ACTION:
+                path_rewards.append(float(self._stop_value[node]))
+                break
+            size = self._size
+            node, reward = self._child(node, action, looks[depth])
+            depth += 1
+            path_rewards.append(reward)
+            if node == size:  # a new node: evaluate it by a rollout
+                leaf_value = self._rollout(node, looks[depth:])
+                break
+        value = leaf_value
+        for node, action, reward in zip(reversed(path_nodes), reversed(path_actions), reversed(path_rewards)):
+            value = reward + self.discount * value
+            self._visits[node] += 1.0
+            visits = self._action_visits[node, action] + 1.0
+            self._action_visits[node, action] = visits
+            self._q[node, action] += (value - self._q[node, action]) / visits
+
+    def _select(self, node: int, mask: int) -> int:
+        tried = self._action_visits[node]
+        if not tried[STOP_ACTION]:
+            return STOP_ACTION
+        for action in self._order[int(self._viewpoint[node])][mask]:
+            if not tried[action]:
+                return action
+        bonus = self.exploration * np.sqrt(math.log(self._visits[node]) / np.maximum(tried, 1.0))
+        return int(np.argmax(self._q[node] + bonus + self._blocked[mask]))
+
+    def _rollout(self, node: int, looks: list[int]) -> float:
+        """Return of the default policy from ``node`` (nearest unvisited viewpoint until confident)."""
+        belief = self._belief[node]
+        entropy = float(self._entropy[node])
+        viewpoint, mask = int(self._viewpoint[node]), int(self._mask[node])
+        confidence = float(belief.max())
+        value, scale = 0.0, 1.0
+        for outcome in looks:
+            if mask == FULL_MASK or confidence >= self.rollout_confidence:
+                break
+            target = self._nearest[viewpoint][mask]
+            belief = belief * self._likelihood_t[outcome]
+            belief = belief / belief.sum()
+            after = self._entropy_of(belief)
+            value += scale * (self._look_reward[viewpoint][target] + self.reward.info * (entropy - after))
+            scale *= self.discount
+            entropy, viewpoint, mask = after, target, mask | (1 << target)
+            confidence = float(belief.max())
+        return value + scale * self._class_value(confidence)
+
+
+class POMCPAgent:
+    """The planner behind the Agent interface of :mod:`agents.policies`."""
+
+    env_options: dict = {}
+
+    def __init__(self, planner: POMCPPlanner, name: str = "pomcp") -> None:
+        self.planner = planner
+        self.name = name
+        self._rng = np.random.default_rng(0)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self._rng = rng
+
+    def act(self, state: DecisionState) -> int:
+        return self.planner.plan(state.belief, state.viewpoint, state.visited, self._rng)
+
+
+def make_pomcp_agent(context: AgentContext) -> POMCPAgent:
+    """``pomcp`` (or ``pomcp@BUDGET``): the table's confusion, the env's reward and circle, the
+    shared confidence threshold in the rollout, and ``context.planning_budget``."""
+    budget = (PlanningBudget() if context.planning_budget is None
+              else PlanningBudget.parse(context.planning_budget))
+    planner = POMCPPlanner(context.table.confusion, context.radius_m, context.reward, budget,
+                           rollout_confidence=context.stop_confidence)
+    return POMCPAgent(planner)
+
+
+def plot_budget_curve(conditions: dict[str, dict[str, dict]], agents: tuple[str, ...], path) -> None:
+    """Final accuracy and median decision time of ``agents`` (``pomcp@BUDGET``, in budget order)
+    per condition, with greedy EIG as a dashed reference where it was evaluated."""
+    import io
+
+    from agents.plots import plt, write_atomic  # local: plotting is not needed to plan
+
+    figure, (accuracy_axis, time_axis) = plt.subplots(1, 2, figsize=(11, 4))
+    labels = [name.partition("@")[2] for name in agents]
+    for condition, results in conditions.items():
+        rows = [results[name] for name in agents if name in results]
+        line, = accuracy_axis.plot(labels[:len(rows)], [m["final_accuracy"] for m in rows], marker="o", label=condition)
+        time_axis.plot(labels[:len(rows)], [m["decision_ms_median"] for m in rows], marker="o", color=line.get_color(),
+                       label=condition)
+        if "greedy_eig" in results:
+            reference = results["greedy_eig"]
+            accuracy_axis.axhline(reference["final_accuracy"], color=line.get_color(), linestyle="--", linewidth=1,
+                                  label=f"greedy_eig, {condition}")
+            time_axis.axhline(reference["decision_ms_median"], color=line.get_color(), linestyle="--", linewidth=1,
+                              label=f"greedy_eig, {condition}")
+    accuracy_axis.set_ylabel("final accuracy")
+    time_axis.set_ylabel("median decision time [ms]")
+    time_axis.set_yscale("log")
+    for axis in (accuracy_axis, time_axis):
+        axis.set_xlabel("POMCP budget per decision (simulations, or ms)")
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=8)
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=120, bbox_inches="tight")
+    plt.close(figure)
+    write_atomic(path, buffer.getvalue())
