@@ -22,6 +22,7 @@ COMMAND_MODULES = [
     "agents.commands.render",
     "agents.commands.synthetic",
     "agents.commands.experiment",
+    "agents.commands.demo",
 ]
 
 

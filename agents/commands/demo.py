@@ -1,0 +1,123 @@
+"""``active-fls demo``: the main job end to end on the real data.
+
+Trains the CNN observation model (sector split, cross-fitted), builds its look table, trains the
+PPO policies (proposed, model-free and the two ablations), evaluates every agent on the same
+test episodes, clean and perturbed, and prints the paper's Tables 1 and 2. Each stage reuses
+what an earlier run of the same preset left behind, so an interrupted demo resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from agents.commands.common import add_data_dir
+from agents.evaluation import EvaluateConfig, evaluate
+from agents.ppo import TrainConfig, train_policy
+from models.look_table_builder import load_or_build_look_table
+from models.paths import RUNS_DIR, resolve_data_dir
+from models.train_cnn import CNNTrainConfig, train_cnn
+from models.turntable import Task, TurntableDataset
+
+PERTURBED_TRAINING_SHARE = 0.5
+"""Policies are trained on a 50/50 mix of clean and perturbed episodes and serve both conditions."""
+
+
+@dataclass(frozen=True)
+class Preset:
+    """Budgets of one demo run."""
+
+    cnn_max_epochs: int
+    """Epoch budget of each CNN fit (early stopping on the cross-fit folds)."""
+    ppo_timesteps: int
+    """Env steps per PPO policy."""
+    episodes: int
+    """Test episodes per condition."""
+
+
+PRESETS = {
+    "quick": Preset(cnn_max_epochs=40, ppo_timesteps=200_000, episodes=2000),
+    "paper": Preset(cnn_max_epochs=60, ppo_timesteps=1_000_000, episodes=5000),
+}
+
+# name -> (agent, orientation features, information reward)
+POLICIES = {
+    "proposed": ("proposed", True, True),
+    "model_free": ("model_free", False, False),
+    "proposed_no_orientation": ("proposed", False, True),
+    "proposed_no_info": ("proposed", True, False),
+}
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("demo", help="train CNN and policies, evaluate all agents, print Tables 1 and 2",
+                                   description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="quick")
+    parser.add_argument("--out", type=Path, default=None, help="run folder (default: runs/demo, or runs/PRESET)")
+    parser.add_argument("--seed", type=int, default=0)
+    add_data_dir(parser)
+    parser.set_defaults(func=run)
+
+
+def _cnn_is_current(cnn_dir: Path, config: CNNTrainConfig, data_dir: Path) -> bool:
+    """A finished CNN run with this config on this data (same manifest hash)."""
+    report_path = cnn_dir / "cnn_report.json"
+    if not (cnn_dir / "cnn.pt").is_file() or not report_path.is_file():
+        return False
+    report = json.loads(report_path.read_text())
+    manifest = TurntableDataset.open(data_dir, Task(config.grouping, config.crop)).manifest_hash()
+    return report["config"] == asdict(config) and report["data_manifest_hash"] == manifest
+
+
+def _stage(title: str) -> float:
+    print(f"\n== {title}", flush=True)
+    return time.perf_counter()
+
+
+def run(args: argparse.Namespace) -> int:
+    preset = PRESETS[args.preset]
+    out = args.out or (RUNS_DIR / "demo" if args.preset == "quick" else RUNS_DIR / args.preset)
+    data_dir = resolve_data_dir(args.data_dir)
+    cnn_dir = out / "cnn"
+    started = time.perf_counter()
+
+    t = _stage("1/4 CNN observation model (sector split, cross-fitted, calibrated)")
+    cnn_config = CNNTrainConfig(max_epochs=preset.cnn_max_epochs, seed=args.seed)
+    if _cnn_is_current(cnn_dir, cnn_config, data_dir):
+        print(f"reusing {cnn_dir / 'cnn.pt'}")
+        report = json.loads((cnn_dir / "cnn_report.json").read_text())
+    else:
+        report = train_cnn(cnn_config, data_dir, cnn_dir)
+    print(f"single look, test sectors: clean {report['test_accuracy']:.3f}, perturbed "
+          f"{report['test_accuracy_perturbed']:.3f}, re-cropped {report['test_accuracy_recropped']:.3f}; "
+          f"ECE {report['ece_before']:.3f} -> {report['ece_after']:.3f} (T = {report['temperature']:.2f}) "
+          f"[{time.perf_counter() - t:.0f} s]")
+
+    t = _stage("2/4 look table (CNN outputs of every frame, clean and perturbed draws)")
+    table = load_or_build_look_table(cnn_dir, data_dir)
+    print(f"{sum(len(s.azimuth_deg) for s in table.sequences)} frames, key {table.key} [{time.perf_counter() - t:.0f} s]")
+
+    t = _stage(f"3/4 PPO policies ({preset.ppo_timesteps} env steps each)")
+    policy_dirs = []
+    for name, (agent, orientation, info) in POLICIES.items():
+        policy_dir = out / "ppo" / name
+        train_policy(TrainConfig(
+            agent=agent, out_dir=policy_dir, cnn_dir=cnn_dir, data_dir=data_dir, timesteps=preset.ppo_timesteps,
+            seed=args.seed, perturbed_probability=PERTURBED_TRAINING_SHARE, orientation_features=orientation,
+            info_reward=info), table=table)
+        policy_dirs.append((name, policy_dir))
+        print(f"{name}: {policy_dir}")
+    print(f"[{time.perf_counter() - t:.0f} s]")
+
+    t = _stage(f"4/4 evaluation ({preset.episodes} test episodes per condition, every agent on the same ones)")
+    evaluate(EvaluateConfig(out_dir=out, episodes=preset.episodes, seed=args.seed, cnn_dir=cnn_dir,
+                            data_dir=data_dir, policy_dirs=tuple(policy_dirs)), table=table)
+    print(f"[{time.perf_counter() - t:.0f} s]\n")
+    print((out / "report.md").read_text())
+    print(f"outputs in {out}: report.json, report.md, accuracy_vs_looks.png, trajectories.png, timing.png; "
+          f"CNN report {cnn_dir / 'cnn_report.json'}; policies under {out / 'ppo'}")
+    print(f"demo finished in {(time.perf_counter() - started) / 60:.1f} min")
+    return 0
