@@ -155,15 +155,9 @@ class POMCPPlanner:
                               for j in range(NUM_VIEWPOINTS)] for i in range(NUM_VIEWPOINTS)]
         masks = range(1 << NUM_VIEWPOINTS)
         visited = [np.array([(m >> k) & 1 for k in range(NUM_VIEWPOINTS)], dtype=bool) for m in masks]
-        self._nearest = [[_nearest_unvisited(v, visited[m]) for m in masks] for v in range(NUM_VIEWPOINTS)]
-        # allowed actions per mask, in the order untried actions are expanded (nearest first)
-        self._order = [[self._by_distance(v, visited[m]) for m in masks] for v in range(NUM_VIEWPOINTS)]
-        self._blocked = np.zeros((1 << NUM_VIEWPOINTS, NUM_ACTIONS))
-        for m in masks:
-            self._blocked[m, :NUM_VIEWPOINTS][visited[m]] = -np.inf
-        self._allocate(budget.simulations + 1 if budget.simulations is not None else 1024)
-        self._size = 0
-        self._children: dict[int, int] = {}
+        self._actions = [[(STOP_ACTION,) + self._by_distance(v, visited[m]) for m in masks]
+                         for v in range(NUM_VIEWPOINTS)]
+        self._reset_tree()
         self.last_simulations = 0
         """Simulations run by the latest :meth:`plan` call."""
         self.last_root_q = np.zeros(NUM_ACTIONS)
@@ -181,46 +175,36 @@ class POMCPPlanner:
             visited[nearest] = True
         return tuple(order)
 
-    def _allocate(self, capacity: int) -> None:
-        self._capacity = capacity
-        self._belief = np.empty((capacity, self.num_classes))
-        self._entropy = np.empty(capacity)
-        self._stop_value = np.empty(capacity)
-        self._viewpoint = np.empty(capacity, dtype=np.int64)
-        self._mask = np.empty(capacity, dtype=np.int64)
-        self._visits = np.zeros(capacity)
-        self._action_visits = np.zeros((capacity, NUM_ACTIONS))
-        self._q = np.zeros((capacity, NUM_ACTIONS))
+    def _reset_tree(self) -> None:
+        """Empty node tables: per node its belief, entropy, stop value, viewpoint, visited mask,
+        visit count, and per action its visit count and Q; children keyed by (node, action, z)."""
+        self._beliefs: list[np.ndarray] = []
+        self._entropy: list[float] = []
+        self._stop_value: list[float] = []
+        self._viewpoint: list[int] = []
+        self._mask: list[int] = []
+        self._visits: list[float] = []
+        self._action_visits: list[list[float]] = []
+        self._q: list[list[float]] = []
+        self._children: dict[int, int] = {}
 
-    def _grow(self) -> None:
-        old = (self._belief, self._entropy, self._stop_value, self._viewpoint, self._mask,
-               self._visits, self._action_visits, self._q)
-        size = self._capacity
-        self._allocate(2 * size)
-        for new, previous in zip((self._belief, self._entropy, self._stop_value, self._viewpoint, self._mask,
-                                  self._visits, self._action_visits, self._q), old):
-            new[:size] = previous
-
-    def _entropy_of(self, belief: np.ndarray) -> float:
-        return float(-(belief * np.log(np.maximum(belief, TINY))).sum())
+    @staticmethod
+    def _entropy_of(belief: np.ndarray) -> float:
+        return -float(np.dot(belief, np.log(np.maximum(belief, TINY))))
 
     def _class_value(self, confidence: float) -> float:
         return self.reward.correct * confidence + self.reward.wrong * (1.0 - confidence)
 
     def _new_node(self, belief: np.ndarray, viewpoint: int, mask: int) -> int:
-        node = self._size
-        if node == self._capacity:
-            self._grow()
-        self._size = node + 1
-        self._belief[node] = belief
-        self._entropy[node] = self._entropy_of(belief)
-        self._stop_value[node] = self._class_value(float(belief.max()))
-        self._viewpoint[node] = viewpoint
-        self._mask[node] = mask
-        self._visits[node] = 0.0
-        self._action_visits[node] = 0.0
-        self._q[node] = 0.0
-        return node
+        self._beliefs.append(belief)
+        self._entropy.append(self._entropy_of(belief))
+        self._stop_value.append(self._class_value(float(belief.max())))
+        self._viewpoint.append(viewpoint)
+        self._mask.append(mask)
+        self._visits.append(0.0)
+        self._action_visits.append([0.0] * NUM_ACTIONS)
+        self._q.append([0.0] * NUM_ACTIONS)
+        return len(self._beliefs) - 1
 
     # ----------------------------------------------------------------- search
     def plan(self, belief: np.ndarray, viewpoint: int, visited: np.ndarray, rng: np.random.Generator) -> int:
@@ -231,27 +215,26 @@ class POMCPPlanner:
         mask = int(np.dot(np.asarray(visited, dtype=np.int64), 1 << np.arange(NUM_VIEWPOINTS)))
         if mask == FULL_MASK:
             return STOP_ACTION
-        self._size = 0
-        self._children = {}
+        self._reset_tree()
         root = self._new_node(belief / belief.sum(), int(viewpoint), mask)
-        cumulative_belief = np.cumsum(self._belief[root])
+        cumulative_belief = np.cumsum(self._beliefs[root])
+        root_visits = self._action_visits[root]
         streams: list[list[int]] = []
         limit = self.budget.simulations
         deadline = None if self.budget.time_ms is None else time.perf_counter() + self.budget.time_ms / 1e3
         done = 0
         while (limit is None or done < limit) and (deadline is None or time.perf_counter() < deadline):
-            action = self._select(root, mask)
-            index = int(self._action_visits[root, action]) if self.common_random_numbers else done
+            action = self._select(root)
+            index = int(root_visits[action]) if self.common_random_numbers else done
             if index >= len(streams):
                 streams.extend(self._draw_streams(cumulative_belief, rng))
             self._simulate(root, action, streams[index])
             done += 1
         self.last_simulations = done
-        self.last_root_q = self._q[root].copy()
-        self.last_root_visits = self._action_visits[root].copy()
-        scores = self._q[root] + self._blocked[mask]
-        scores[self._action_visits[root] == 0] = -np.inf
-        return int(np.argmax(scores)) if np.isfinite(scores.max()) else STOP_ACTION
+        self.last_root_q = np.array(self._q[root])
+        self.last_root_visits = np.array(root_visits)
+        tried = [a for a in self._actions[int(viewpoint)][mask] if root_visits[a]]
+        return max(tried, key=self._q[root].__getitem__) if tried else STOP_ACTION
 
     def _draw_streams(self, cumulative_belief: np.ndarray, rng: np.random.Generator) -> list[list[int]]:
         """``_BATCH`` random streams: a class x ~ b_root each, and the outcome z ~ C[x, :] of
@@ -261,77 +244,73 @@ class POMCPPlanner:
         draws = rng.random((_BATCH, NUM_VIEWPOINTS - 1))
         return (draws[:, :, None] > self._cumulative[states][:, None, :]).sum(axis=2).tolist()
 
-    def _child(self, node: int, action: int, outcome: int) -> tuple[int, float]:
-        """The child (node, action, z), created if new; and the look's reward."""
-        key = (node * NUM_ACTIONS + action) * self.num_classes + outcome
-        child = self._children.get(key)
-        viewpoint = int(self._viewpoint[node])
-        if child is None:
-            posterior = self._belief[node] * self._likelihood_t[outcome]
-            child = self._new_node(posterior / posterior.sum(), action, int(self._mask[node]) | (1 << action))
-            self._children[key] = child
-        reward = (self._look_reward[viewpoint][action]
-                  + self.reward.info * (self._entropy[node] - self._entropy[child]))
-        return child, reward
-
     def _simulate(self, root: int, action: int, looks: list[int]) -> None:
         """One simulation that starts with ``action`` at the root; ``looks[i]`` is the outcome
         of its i-th look."""
-        path_nodes: list[int] = []
-        path_actions: list[int] = []
-        path_rewards: list[float] = []
+        path: list[tuple[int, int, float]] = []
         node, depth = root, 0
         leaf_value = 0.0
         while True:
-            mask = int(self._mask[node])
-            if mask == FULL_MASK:  # the 8th look ended the episode: R_class
-                leaf_value = float(self._stop_value[node])
-                break
             if depth:
-                action = self._select(node, mask)
-            path_nodes.append(node)
-            path_actions.append(action)
+                if self._mask[node] == FULL_MASK:  # the 8th look ended the episode: R_class
+                    leaf_value = self._stop_value[node]
+                    break
+                action = self._select(node)
             if action == STOP_ACTION:
-                path_rewards.append(float(self._stop_value[node]))
+                path.append((node, action, self._stop_value[node]))
                 break
-            size = self._size
-            node, reward = self._child(node, action, looks[depth])
-            depth += 1
-            path_rewards.append(reward)
-            if node == size:  # a new node: evaluate it by a rollout
+            key = (node * NUM_ACTIONS + action) * self.num_classes + looks[depth]
+            child = self._children.get(key)
+            expand = child is None
+            if expand:
+                posterior = self._beliefs[node] * self._likelihood_t[looks[depth]]
+                child = self._new_node(posterior / posterior.sum(), action, self._mask[node] | (1 << action))
+                self._children[key] = child
+            reward = (self._look_reward[self._viewpoint[node]][action]
+                      + self.reward.info * (self._entropy[node] - self._entropy[child]))
+            path.append((node, action, reward))
+            node, depth = child, depth + 1
+            if expand:  # one new node per simulation, valued by a rollout
                 leaf_value = self._rollout(node, looks[depth:])
                 break
         value = leaf_value
-        for node, action, reward in zip(reversed(path_nodes), reversed(path_actions), reversed(path_rewards)):
+        for node, action, reward in reversed(path):
             value = reward + self.discount * value
             self._visits[node] += 1.0
-            visits = self._action_visits[node, action] + 1.0
-            self._action_visits[node, action] = visits
-            self._q[node, action] += (value - self._q[node, action]) / visits
+            counts = self._action_visits[node]
+            counts[action] += 1.0
+            q = self._q[node]
+            q[action] += (value - q[action]) / counts[action]
 
-    def _select(self, node: int, mask: int) -> int:
-        tried = self._action_visits[node]
-        if not tried[STOP_ACTION]:
-            return STOP_ACTION
-        for action in self._order[int(self._viewpoint[node])][mask]:
-            if not tried[action]:
+    def _select(self, node: int) -> int:
+        """UCB1 over the allowed actions; untried ones first (stop, then nearest first)."""
+        actions = self._actions[self._viewpoint[node]][self._mask[node]]
+        counts = self._action_visits[node]
+        for action in actions:
+            if not counts[action]:
                 return action
-        bonus = self.exploration * np.sqrt(math.log(self._visits[node]) / np.maximum(tried, 1.0))
-        return int(np.argmax(self._q[node] + bonus + self._blocked[mask]))
+        q = self._q[node]
+        scale = self.exploration * math.sqrt(math.log(self._visits[node]))
+        best, best_score = STOP_ACTION, -math.inf
+        for action in actions:
+            score = q[action] + scale / math.sqrt(counts[action])
+            if score > best_score:
+                best, best_score = action, score
+        return best
 
     def _rollout(self, node: int, looks: list[int]) -> float:
         """Return of the default policy from ``node`` (nearest unvisited viewpoint until confident)."""
-        belief = self._belief[node]
-        entropy = float(self._entropy[node])
-        viewpoint, mask = int(self._viewpoint[node]), int(self._mask[node])
+        belief = self._beliefs[node]
+        entropy = self._entropy[node]
+        viewpoint, mask = self._viewpoint[node], self._mask[node]
         confidence = float(belief.max())
         value, scale = 0.0, 1.0
         for outcome in looks:
             if mask == FULL_MASK or confidence >= self.rollout_confidence:
                 break
-            target = self._nearest[viewpoint][mask]
+            target = self._actions[viewpoint][mask][1]  # the nearest unvisited viewpoint
             belief = belief * self._likelihood_t[outcome]
-            belief = belief / belief.sum()
+            belief /= belief.sum()
             after = self._entropy_of(belief)
             value += scale * (self._look_reward[viewpoint][target] + self.reward.info * (entropy - after))
             scale *= self.discount
