@@ -25,13 +25,17 @@ belief: the planner scores the declaration of argmax b exactly instead of sampli
 scoring the sample (the same expectation, without its variance). ``reward_invalid`` cannot
 arise (the planner only picks allowed actions).
 
-The observation model does not depend on the viewpoint. Under the sector protocol it cannot
-in its marginal: viewpoint k of an episode sits at azimuth phi + 45 k with phi uniform over
-the test sectors, a set that a 45-degree rotation maps onto itself, so every k (and every
-offset from the start) shows the same distribution of frames and P(z | x, k) = P(z | x). What
-a viewpoint offset could carry is the dependence *between* looks of one episode (opposite sides
-of a symmetric object look alike); the env's belief fuses looks as independent, and so does
-this model (``agents/pomcp.py`` measurements in the issue 5 report quantify the dependence).
+The observation model does not depend on the viewpoint, and per-viewpoint tables would add
+nothing. The marginal cannot depend on it under the sector protocol: viewpoint k sits at
+azimuth phi + 45 k with phi uniform over the test sectors, a set that a 45-degree rotation maps
+onto itself, so every k (and every offset from the start) sees the same frames; measured on the
+demo table, single-look accuracy per viewpoint spans 0.914-0.921 (train sectors, out-of-fold).
+What an offset could carry is the dependence *between* the looks of one episode. Errors are
+correlated, but mostly per sequence rather than per offset: P(wrong | wrong d*45 deg away) =
+0.19, 0.20, 0.22, 0.25 for d = 1..4 against 0.084 if independent (train sectors; the test
+sectors give 0.17, 0.09, 0.19, 0.34). A model of that needs a hidden nuisance (a "hard
+sequence" state), not a confusion matrix per offset; like the env's belief, this model fuses
+looks as independent, so both overrate agreeing looks.
 
 The root belief is the env's real belief (``DecisionState.belief``, the shared update of
 :func:`models.belief.update_belief` over the CNN's soft posteriors). Inside the tree beliefs
@@ -50,10 +54,16 @@ viewpoint) to the end, and the return is backed up as running means. The stop ac
 exact at creation and needs no child. After the budget (``simulations`` per decision, or
 ``time_ms`` of wall clock) the root action with the highest Q is taken.
 
-Speed: node statistics live in preallocated numpy tables that are reused across decisions
-(grown by doubling under a time budget); children are found in a dict keyed by (node, action,
-z); all random numbers of a batch of simulations (the sampled class and the outcome of every
-look) are drawn in one vectorised call from the agent's ``numpy.random.Generator``.
+Variance reduction: the i-th simulation through each root action replays the same random
+stream (class x and look outcomes), so root actions are compared on common random numbers;
+their Q differences (mostly motion costs, ~0.01 per 45 degrees) would otherwise drown in the
+spread of returns (~0.3). ``common_random_numbers=False`` gives plain POMCP sampling.
+
+Speed: node tables are flat Python lists (per node: belief, entropy, stop value, viewpoint,
+visited mask, visit count, per-action visits and Q), children sit in one dict keyed by
+(node, action, z), allowed actions per (viewpoint, mask) are precomputed, and all random numbers
+are drawn 64 streams at a time in one vectorised call on the agent's ``numpy.random.Generator``.
+About 15 us per simulation on one core (17 classes).
 """
 
 from __future__ import annotations
@@ -346,33 +356,35 @@ def make_pomcp_agent(context: AgentContext) -> POMCPAgent:
     return POMCPAgent(planner)
 
 
+REFERENCE_AGENTS = {"greedy_eig": "--", "proposed": ":"}
+"""Agents drawn as horizontal references in the budget plot, with their line styles."""
+
+
 def plot_budget_curve(conditions: dict[str, dict[str, dict]], agents: tuple[str, ...], path) -> None:
-    """Final accuracy and median decision time of ``agents`` (``pomcp@BUDGET``, in budget order)
-    per condition, with greedy EIG as a dashed reference where it was evaluated."""
+    """Final accuracy, mean looks and median decision time of ``agents`` (``pomcp@BUDGET``, in
+    budget order) per condition, with the reference agents that were evaluated as flat lines."""
     import io
 
     from agents.plots import plt, write_atomic  # local: plotting is not needed to plan
 
-    figure, (accuracy_axis, time_axis) = plt.subplots(1, 2, figsize=(11, 4))
+    keys = (("final_accuracy", "final accuracy"), ("mean_observations", "mean looks"),
+            ("decision_ms_median", "median decision time [ms]"))
+    figure, axes = plt.subplots(1, len(keys), figsize=(16, 4))
     labels = [name.partition("@")[2] for name in agents]
     for condition, results in conditions.items():
         rows = [results[name] for name in agents if name in results]
-        line, = accuracy_axis.plot(labels[:len(rows)], [m["final_accuracy"] for m in rows], marker="o", label=condition)
-        time_axis.plot(labels[:len(rows)], [m["decision_ms_median"] for m in rows], marker="o", color=line.get_color(),
-                       label=condition)
-        if "greedy_eig" in results:
-            reference = results["greedy_eig"]
-            accuracy_axis.axhline(reference["final_accuracy"], color=line.get_color(), linestyle="--", linewidth=1,
-                                  label=f"greedy_eig, {condition}")
-            time_axis.axhline(reference["decision_ms_median"], color=line.get_color(), linestyle="--", linewidth=1,
-                              label=f"greedy_eig, {condition}")
-    accuracy_axis.set_ylabel("final accuracy")
-    time_axis.set_ylabel("median decision time [ms]")
-    time_axis.set_yscale("log")
-    for axis in (accuracy_axis, time_axis):
+        for axis, (key, _) in zip(axes, keys):
+            line, = axis.plot(labels[:len(rows)], [m[key] for m in rows], marker="o", label=f"pomcp, {condition}")
+            for reference, style in REFERENCE_AGENTS.items():
+                if reference in results:
+                    axis.axhline(results[reference][key], color=line.get_color(), linestyle=style, linewidth=1,
+                                 label=f"{reference}, {condition}")
+    for axis, (_, label) in zip(axes, keys):
         axis.set_xlabel("POMCP budget per decision (simulations, or ms)")
+        axis.set_ylabel(label)
         axis.grid(alpha=0.3)
-        axis.legend(fontsize=8)
+    axes[-1].set_yscale("log")
+    axes[0].legend(fontsize=7)
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=120, bbox_inches="tight")
     plt.close(figure)
