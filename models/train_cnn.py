@@ -216,9 +216,11 @@ def _confusion(labels: np.ndarray, predicted: np.ndarray, num_classes: int) -> n
     return matrix
 
 
-def _row_normalise(counts: np.ndarray, smoothing: float = 0.5) -> np.ndarray:
-    """P(predicted z | true x) with additive smoothing so no outcome is impossible."""
-    smoothed = counts + smoothing
+def _row_normalise(counts: np.ndarray, pseudo_count: float = 0.5) -> np.ndarray:
+    """P(predicted z | true x), with ``pseudo_count`` frames per row spread evenly over the
+    outcomes so that no outcome is impossible. (Half a frame per cell would add 8.5 frames to
+    rows of 40-100 and pull the diagonal from about 0.92 to about 0.8.)"""
+    smoothed = counts + pseudo_count / counts.shape[1]
     return smoothed / smoothed.sum(axis=1, keepdims=True)
 
 

@@ -28,6 +28,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--max-epochs", type=int, default=CNNTrainConfig.max_epochs)
     train.add_argument("--width", type=int, default=CNNTrainConfig.width)
     train.add_argument("--threads", type=int, default=CNNTrainConfig.threads)
+    train.add_argument("--perturb-probability", type=float, default=CNNTrainConfig.perturb_probability,
+                       help="share of training images given the occlusion + jitter perturbation")
+    train.add_argument("--recrop-probability", type=float, default=CNNTrainConfig.recrop_probability,
+                       help="share of training images randomly re-cropped (removes the crop-size cue)")
+    train.add_argument("--no-hflip", dest="hflip", action="store_false", help="no mirror augmentation")
     train.add_argument("--out", type=Path, default=DEFAULT_CNN_DIR)
     add_data_dir(train)
     train.set_defaults(func=run_train)
