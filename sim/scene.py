@@ -26,6 +26,7 @@ from sim.catalogue import PLATFORM_NAME, SAND_REFLECTIVITY, STANDING, debris_spe
 from sim.physics import SONAR_GEOM_GROUP, FlsPhysics
 from sim.raycast import SonarRayCaster
 from sonar_render import (
+    FanConverter,
     ImageBox,
     SonarConfig,
     fan_converter,
@@ -44,6 +45,10 @@ class SceneLabel(enum.IntEnum):
     SEAFLOOR = 1
     PLATFORM = 2
     TARGET = 3
+
+
+_LABEL_NAMES = {str(label.value): label.name.lower() for label in SceneLabel}
+"""Label value (as a JSON key) to name, for the frame metadata."""
 
 
 def viewpoint_angle_deg(index: int, num_viewpoints: int = NUM_VIEWPOINTS) -> float:
@@ -71,6 +76,32 @@ class _TargetModel:
     caster: SonarRayCaster
     geom_reflectivity: np.ndarray
     geom_labels: np.ndarray
+    is_target: np.ndarray
+    """(num_geoms + 1,) bool: geom id is the target's; the extra last entry (False) serves id -1."""
+
+
+class _OnDemandFanLabels:
+    """Descriptor behind `SonarFrame.fan_labels`: converted from the polar labels on first read.
+
+    Most callers never look at the fan labels, and the nearest-cell remap costs about a tenth of
+    a frame, so `SonarScene.render` leaves them to the first read (the frame's converter does it,
+    once). A value passed to the constructor is kept as given.
+    """
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self._key = f"_{name}_value"
+
+    def __get__(self, frame: SonarFrame | None, owner: type | None = None) -> np.ndarray | None:
+        if frame is None:
+            return None  # the dataclass default: convert on demand
+        value = frame.__dict__.get(self._key)
+        if value is None and frame.fan_converter is not None:
+            value = frame.fan_converter.labels(frame.labels)
+            frame.__dict__[self._key] = value
+        return value
+
+    def __set__(self, frame: SonarFrame, value: np.ndarray | None) -> None:
+        frame.__dict__[self._key] = value
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,18 +111,21 @@ class SonarFrame:
     polar:       (range bins, beams) float32 relative intensity (row 0 nearest, column 0 port).
     polar_u8:    the same, log-compressed to 8 bits by the config's display mapping.
     labels:      (range bins, beams) uint8 `SceneLabel` per cell.
-    fan, fan_labels: the 8-bit image and the labels in Cartesian fan form.
+    fan, fan_labels: the 8-bit image and the labels in Cartesian fan form (fan_labels is
+                 converted on first read when the frame was made without it).
     target_box:  the target's cells in polar pixels (None if the target returned no echo).
     meta:        JSON-ready description: object, pose, geometry, target range, config.
+    fan_converter: the polar-to-fan converter that makes fan_labels on demand.
     """
 
     polar: np.ndarray
     polar_u8: np.ndarray
     labels: np.ndarray
     fan: np.ndarray
-    fan_labels: np.ndarray
-    target_box: ImageBox | None
-    meta: dict
+    fan_labels: np.ndarray = _OnDemandFanLabels()
+    target_box: ImageBox | None = None
+    meta: dict = dataclasses.field(default_factory=dict)
+    fan_converter: FanConverter | None = dataclasses.field(default=None, repr=False, compare=False)
 
 
 class SonarScene:
@@ -155,7 +189,8 @@ class SonarScene:
                 geom_group=SONAR_GEOM_GROUP,
                 exclude_body_id=physics.uuv_body_id,
             )
-            self._models[key] = _TargetModel(physics, caster, reflectivity, labels)
+            is_target = np.append(labels == SceneLabel.TARGET, False)
+            self._models[key] = _TargetModel(physics, caster, reflectivity, labels, is_target)
         return self._models[key]
 
     def sample_layout(self, rng: np.random.Generator) -> TargetLayout:
@@ -269,13 +304,14 @@ class SonarScene:
         polar = form_polar_image(self.config, hits, target.geom_reflectivity, geom_labels, rng)
         polar_u8 = intensity_to_uint8(self.config, polar.intensity)
 
-        on_target = (hits.geom_id >= 0) & (geom_labels[np.maximum(hits.geom_id, 0)] == SceneLabel.TARGET)
+        # Geom ids are >= -1; index -1 reads the table's last entry, a "not the target" slot.
+        on_target = np.take(target.is_target, hits.geom_id)
         target_ranges = hits.distance_m[on_target]
         target_box = label_box(polar.labels, SceneLabel.TARGET)
         meta.update(
             target_range_m=[float(target_ranges.min()), float(target_ranges.max())] if target_ranges.size else None,
             target_box_polar=dataclasses.asdict(target_box) if target_box else None,
-            label_names={str(label.value): label.name.lower() for label in SceneLabel},
+            label_names=dict(_LABEL_NAMES),
             config=dict(self._config_meta),
         )
         return SonarFrame(
@@ -283,7 +319,7 @@ class SonarScene:
             polar_u8=polar_u8,
             labels=polar.labels,
             fan=self.fan.image(polar_u8),
-            fan_labels=self.fan.labels(polar.labels),
             target_box=target_box,
             meta=meta,
+            fan_converter=self.fan,
         )

@@ -196,3 +196,68 @@ def test_fan_keeps_a_point_target_at_its_range_and_bearing(preset, bin_index, be
 def test_sonar_render_never_imports_mujoco_or_torch():
     code = "import sys, sonar_render; bad = {'mujoco', 'torch'} & set(sys.modules); sys.exit(len(bad))"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+@pytest.mark.parametrize("looks", [1.0, 4.0])
+def test_speckle_is_independent_across_cells_and_frames(looks):
+    # Nothing in range: the mean image is the flat noise floor, so intensity / mean is the speckle.
+    config = dataclasses.replace(ARIS_EXPLORER_3000, speckle_looks=looks)
+    rng = np.random.default_rng(3)
+    frames = [form_polar_image(config, no_hits(config), REFLECTIVITY, LABELS, rng).intensity / config.noise_intensity
+              for _ in range(3)]
+    bound = 5.0 / math.sqrt(frames[0].size)  # five standard errors of a correlation of independent cells
+    for speckle in frames:
+        assert abs(speckle.mean() - 1.0) < 0.03 and abs(speckle.var() - 1.0 / looks) < 0.08 / looks
+        flat = speckle.astype(np.float64)
+        assert abs(np.corrcoef(flat[1:].ravel(), flat[:-1].ravel())[0, 1]) < bound  # along range
+        assert abs(np.corrcoef(flat[:, 1:].ravel(), flat[:, :-1].ravel())[0, 1]) < bound  # along beams
+    for first, second in [(0, 1), (1, 2), (0, 2)]:
+        a, b = frames[first].astype(np.float64).ravel(), frames[second].astype(np.float64).ravel()
+        assert abs(np.corrcoef(a, b)[0, 1]) < bound
+        # Not a rearranged copy of one another either (a pool read at another offset would be).
+        assert np.mean(a == b) < 0.01 and not np.array_equal(np.sort(a), np.sort(b))
+
+
+def test_cells_the_echo_does_not_reach_are_exactly_zero():
+    config = dataclasses.replace(ARIS_EXPLORER_3000, speckle_enabled=False, noise_intensity=0.0)
+    hits = seafloor_hits(config, 1.2, 20.0)
+    hits = dataclasses.replace(hits, geom_id=np.where(config.ray_beam_index % 2 == 0, hits.geom_id, -1).astype(np.int32))
+    image = form_polar_image(config, hits, REFLECTIVITY, LABELS, np.random.default_rng(0))
+    lit, dark = image.intensity[:, 0::2], image.intensity[:, 1::2]
+    assert np.all(dark == 0) and np.all(image.labels[:, 1::2] == NO_ECHO_LABEL)
+    assert np.all(lit >= 0) and np.all((lit > 0) == (image.labels[:, 0::2] == SURFACE_LABEL))
+    # Before the first hit along each lit beam, nothing at all.
+    for column in lit.T:
+        first = int(np.flatnonzero(column)[0])
+        assert first > 0 and np.all(column[:first] == 0)
+
+
+def test_echo_energy_is_conserved_per_beam():
+    # A wall at 3 m: every ray lands in the window, each beam's summed intensity is the sum of its
+    # rays' energies (the footprint only spreads it over range bins).
+    config = dataclasses.replace(ARIS_EXPLORER_3000, speckle_enabled=False, noise_intensity=0.0)
+    hits = wall_hits(config, 3.0)
+    image = form_polar_image(config, hits, REFLECTIVITY, LABELS, np.random.default_rng(0))
+    cos_incidence = -np.einsum("ij,ij->i", hits.normal, config.ray_directions)
+    f = config.specular_fraction
+    scattering = (1 - f) * cos_incidence + f * cos_incidence**config.specular_exponent
+    bins = ((hits.distance_m - config.range_min_m) / config.range_bin_m).astype(int)
+    energy = REFLECTIVITY[0] * config.ray_weights * config.range_gain[bins] * scattering
+    expected = np.bincount(config.ray_beam_index, weights=energy)
+    assert np.allclose(image.intensity.sum(axis=0, dtype=np.float64), expected, rtol=1e-5)
+
+
+def test_uint8_mapping_matches_the_decibel_formula():
+    config = ARIS_EXPLORER_3000
+    rng = np.random.default_rng(0)
+    decibels = rng.uniform(config.display_floor_db - 20, config.display_floor_db + config.display_range_db + 20, 100_000)
+    intensity = (10.0 ** (decibels / 10.0)).astype(np.float32).reshape(250, 400)
+    levels = (10.0 * np.log10(intensity.astype(np.float64)) - config.display_floor_db) * 255.0 / config.display_range_db
+    expected = np.clip(np.floor(levels), 0, 255).astype(int)
+    mapped = intensity_to_uint8(config, intensity).astype(int)
+    assert mapped.shape == intensity.shape
+    # Only values within float32 rounding of a level boundary may land one level off.
+    off = mapped != expected
+    assert np.all(np.abs(mapped - expected) <= 1) and off.mean() < 1e-3
+    assert np.all(np.abs(levels[off] - np.round(levels[off])) < 1e-3)
+    assert np.all(intensity_to_uint8(config, np.array([0.0, -1.0, np.nan], dtype=np.float32)) == 0)

@@ -7,16 +7,18 @@ render   --gallery --out DIR
          frames of the same object.
 bench render --json FILE
          frames per second of the full render (ray cast, image formation with speckle, fan) for the
-         ARIS, wide and DAVE-sized sonars on one thread, and the bare mj_multiRay time for ARIS.
+         ARIS, wide and DAVE-sized sonars on one thread, and the bare mj_multiRay time for the same
+         looks' rays. Runs with OMP/OpenBLAS/MKL thread counts of 1 (it re-runs itself so).
 """
 
 from __future__ import annotations
 
 import argparse
 import io
-import itertools
 import json
 import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -56,6 +58,7 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--json", required=True, type=Path, help="where to write the figures")
     parser.add_argument("--frames", type=int, default=100, help="timed frames per sonar preset")
     parser.add_argument("--warmup", type=int, default=10, help="untimed frames first")
+    parser.add_argument("--repeats", type=int, default=5, help="rounds of --frames timed frames (their medians give the spread)")
     parser.set_defaults(func=run_bench)
 
 
@@ -174,45 +177,89 @@ def write_gallery(scene: SonarScene, data_dir: Path, out_dir: Path, rng: np.rand
 
 # ----- bench ---------------------------------------------------------------------------------
 
-
-def _median_ms(action, frames: int, warmup: int) -> float:
-    for _ in range(warmup):
-        action()
-    times = []
-    for _ in range(frames):
-        start = time.perf_counter()
-        action()
-        times.append(time.perf_counter() - start)
-    return 1e3 * float(np.median(times))
+BENCH_THREAD_ENV = {
+    name: "1"
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
+                 "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
+}
+"""Thread-pool sizes the bench runs under. BLAS pools read them once, when numpy loads, so the
+bench re-runs itself in a child process with them set unless they already are."""
 
 
-def _frame_ms(scene: SonarScene, frames: int, warmup: int) -> float:
+def _threads_limited() -> bool:
+    return all(os.environ.get(name) == value for name, value in BENCH_THREAD_ENV.items())
+
+
+def _bench_looks(scene: SonarScene, frames: int, warmup: int, clock) -> tuple[list[float], list[float]]:
+    """Per look (viewpoints in turn): the full render's seconds, then bare mj_multiRay's for its rays.
+
+    The render aims the caster, so `intersect` right after it casts exactly that look's rays
+    (same directions, origin, geom group and excluded body), with the frame's cache state.
+    """
     rng = np.random.default_rng(0)
-    looks = itertools.count()
-
-    def render_one() -> None:
-        k = next(looks)
-        scene.render(BENCH_OBJECT, viewpoint_angle_deg(k % NUM_VIEWPOINTS), 3.0, 0.0, rng)
-
-    return _median_ms(render_one, frames, warmup)
+    caster = scene.target_model(BENCH_OBJECT, on_platform=False).caster
+    render_s, raycast_s = [], []
+    for look in range(warmup + frames):
+        viewpoint = viewpoint_angle_deg(look % NUM_VIEWPOINTS)
+        start = clock()
+        frame = scene.render(BENCH_OBJECT, viewpoint, 3.0, 0.0, rng)
+        middle = clock()
+        caster.intersect()
+        stop = clock()
+        if frame.fan.size == 0:
+            raise RuntimeError("empty fan")
+        if look >= warmup:
+            render_s.append(middle - start)
+            raycast_s.append(stop - middle)
+    return render_s, raycast_s
 
 
 def run_bench(args: argparse.Namespace) -> int:
+    """Frames per second per preset, and the ARIS frame time over the bare ray cast of its rays.
+
+    One thread throughout: OpenCV's pool is set to 1 and BLAS pools by the environment (see
+    BENCH_THREAD_ENV; the command re-runs itself with them when the caller did not set them).
+    Each preset renders `warmup` untimed looks, then `repeats` rounds of `frames` timed looks;
+    figures are medians over all timed looks, with the per-round medians beside them as the
+    spread. Render and ray cast are timed look by look, interleaved, so a busy machine slows
+    both alike. The headline figures are wall-clock; the ``*_cpu`` figures repeat them on this
+    thread's CPU clock, which leaves out the time a shared machine's scheduler takes the core
+    away (they still include the cache misses a neighbour causes).
+    """
+    if not _threads_limited():
+        command = [sys.executable, "-m", "agents.cli", "bench", "render", "--json", str(args.json),
+                   "--frames", str(args.frames), "--warmup", str(args.warmup), "--repeats", str(args.repeats)]
+        return subprocess.run(command, env={**os.environ, **BENCH_THREAD_ENV}, check=False).returncode
     cv2.setNumThreads(1)
-    results: dict[str, float | int | str] = {"object": BENCH_OBJECT, "frames": args.frames}
+    results: dict[str, object] = {
+        "object": BENCH_OBJECT,
+        "frames": args.frames,
+        "repeats": args.repeats,
+        "threads": {"opencv": cv2.getNumThreads(), **{name: os.environ[name] for name in BENCH_THREAD_ENV}},
+    }
     for name in ("aris", "wide", "heavy"):
         scene = SonarScene(PRESETS[name])
-        frame_ms = _frame_ms(scene, args.frames, args.warmup)
-        results[f"{name}_fps"] = round(1e3 / frame_ms, 1)
-        results[f"{name}_frame_ms_median"] = round(frame_ms, 3)
+        for clock, suffix in ((time.perf_counter, ""), (time.thread_time, "_cpu")):
+            render_s, raycast_s = [], []
+            rounds_fps, rounds_ratio = [], []
+            for repeat in range(args.repeats):
+                frame_times, cast_times = _bench_looks(scene, args.frames, args.warmup if repeat == 0 else 0, clock)
+                render_s += frame_times
+                raycast_s += cast_times
+                rounds_fps.append(round(1.0 / float(np.median(frame_times)), 1))
+                rounds_ratio.append(round(float(np.median(frame_times) / np.median(cast_times)), 2))
+            frame_ms = 1e3 * float(np.median(render_s))
+            raycast_ms = 1e3 * float(np.median(raycast_s))
+            results[f"{name}_fps{suffix}"] = round(1e3 / frame_ms, 1)
+            results[f"{name}_fps_rounds{suffix}"] = rounds_fps
+            results[f"{name}_frame_ms_median{suffix}"] = round(frame_ms, 3)
+            results[f"{name}_raycast_ms_median{suffix}"] = round(raycast_ms, 3)
+            results[f"{name}_render_to_raycast_ratio{suffix}"] = round(frame_ms / raycast_ms, 2)
+            results[f"{name}_render_to_raycast_ratio_rounds{suffix}"] = rounds_ratio
+            if name == "aris":
+                results[f"raycast_ms_median{suffix}"] = round(raycast_ms, 3)
+                results[f"render_to_raycast_ratio{suffix}"] = round(frame_ms / raycast_ms, 2)
         results[f"{name}_rays"] = PRESETS[name].num_rays
-        if name == "aris":
-            scene.place(BENCH_OBJECT, viewpoint_angle_deg(0), 3.0, 0.0)
-            target = scene.target_model(BENCH_OBJECT, on_platform=False)
-            target.caster.aim(target.physics.sonar_position, target.physics.sonar_rotation)
-            raycast_ms = _median_ms(target.caster.intersect, args.frames, args.warmup)
-            results["raycast_ms_median"] = round(raycast_ms, 3)
-            results["render_to_raycast_ratio"] = round(frame_ms / raycast_ms, 2)
     write_atomically(args.json, json.dumps(results, indent=2).encode())
     print(json.dumps(results, indent=2))
     return 0
