@@ -36,6 +36,8 @@ class Preset:
     """Env steps per PPO policy."""
     episodes: int
     """Test episodes per condition."""
+    pomcp_budgets: tuple[str, ...] = ("50", "200", "800")
+    """POMCP rows: simulations per decision (or "NNms")."""
 
 
 PRESETS = {
@@ -114,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
 
     t = _stage(f"4/4 evaluation ({preset.episodes} test episodes per condition, every agent on the same ones)")
     evaluate(EvaluateConfig(out_dir=out, episodes=preset.episodes, seed=args.seed, cnn_dir=cnn_dir,
-                            data_dir=data_dir, policy_dirs=tuple(policy_dirs)), table=table)
+                            data_dir=data_dir, policy_dirs=tuple(policy_dirs), pomcp_budgets=preset.pomcp_budgets),
+             table=table)
     print(f"[{time.perf_counter() - t:.0f} s]\n")
     print((out / "report.md").read_text())
     print(f"outputs in {out}: report.json, report.md, accuracy_vs_looks.png, trajectories.png, timing.png; "
