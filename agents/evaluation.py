@@ -11,7 +11,13 @@ run's and ``timing_source`` says ``table``.
 
 Writes ``report.json`` (``protocol`` and ``conditions.{clean,perturbed}.agents.NAME`` =
 METRICS of :func:`agents.metrics.summarize`), ``report.md`` (the paper's Tables 1 and 2 plus
-extra columns and the ablation rows) and three plots under ``out_dir``.
+extra columns and the ablation rows) and the plots under ``out_dir``.
+
+Agents with a parameter in their name (:data:`agents.policies.AGENT_VARIANTS`) get one row per
+value: ``pomcp_budgets`` adds ``pomcp@BUDGET`` rows, ``stop_confidences`` adds ``NAME@C`` for
+every confidence-stop baseline among ``agents`` (``sweep@0.99``), so the PPO policies, which
+choose when to stop themselves, are compared with each baseline's whole accuracy/looks curve
+(``accuracy_vs_looks_pareto.png``) rather than with one arbitrary threshold.
 """
 
 from __future__ import annotations
@@ -27,9 +33,11 @@ from tqdm.auto import tqdm
 
 from agents.env import DEFAULT_RADIUS_M, STOP_ACTION, ActiveFLSEnv, EpisodeSpec, RewardWeights
 from agents.metrics import EpisodeLog, summarize
-from agents.plots import plot_accuracy_curves, plot_timing, plot_trajectories, write_atomic
+from agents.plots import (plot_accuracy_curves, plot_accuracy_vs_looks, plot_timing, plot_trajectories,
+                          write_atomic)
 from agents.ppo import DEFAULT_POLICY_ROOT
-from agents.policies import DEFAULT_STOP_CONFIDENCE, POLICY_AGENTS, Agent, AgentContext, make_agent
+from agents.policies import (DEFAULT_STOP_CONFIDENCE, POLICY_AGENTS, THRESHOLD_AGENTS, Agent, AgentContext,
+                             make_agent, parse_stop_confidence, variant_names)
 from agents.pomcp import PlanningBudget, plot_budget_curve
 from models.look_table import LookTable, SequenceLooks
 from models.paths import RUNS_DIR
@@ -69,6 +77,9 @@ class EvaluateConfig:
     """Reward weights (greedy EIG's costs; env rewards do not enter any metric)."""
     stop_confidence: float = DEFAULT_STOP_CONFIDENCE
     """Confidence stop of random, sweep and greedy_eig."""
+    stop_confidences: tuple[float, ...] = ()
+    """Extra confidence stops: each adds a row ``NAME@C`` for every confidence-stop baseline
+    (greedy_eig, random, sweep) among ``agents``."""
     live_timing_episodes: int = 20
     """Episodes per agent and condition timed live with perception (0: table timing only)."""
     warmup_episodes: int = 5
@@ -93,6 +104,8 @@ class EvaluateConfig:
             raise ValueError(f"unknown conditions {sorted(unknown)}; known: {list(CONDITIONS)}")
         for budget in self.pomcp_budgets:
             PlanningBudget.parse(budget)
+        for confidence in self.stop_confidences:
+            parse_stop_confidence(confidence)
 
     def policy_dir(self, name: str) -> Path | None:
         given = dict(self.policy_dirs)
@@ -103,12 +116,19 @@ class EvaluateConfig:
     @property
     def all_agents(self) -> tuple[str, ...]:
         named = tuple(self.agents) + tuple(n for n, _ in self.policy_dirs if n not in self.agents)
-        return named + tuple(n for n in self.budget_agents if n not in named)
+        variants = self.budget_agents + self.threshold_agents
+        return named + tuple(n for n in dict.fromkeys(variants) if n not in named)
 
     @property
     def budget_agents(self) -> tuple[str, ...]:
         """``pomcp@BUDGET`` per entry of ``pomcp_budgets``."""
-        return tuple(f"pomcp@{budget}" for budget in self.pomcp_budgets)
+        return variant_names("pomcp", self.pomcp_budgets)
+
+    @property
+    def threshold_agents(self) -> tuple[str, ...]:
+        """``NAME@C`` per confidence-stop baseline in ``agents`` and entry of ``stop_confidences``."""
+        return tuple(name for base in THRESHOLD_AGENTS if base in self.agents
+                     for name in variant_names(base, tuple(float(c) for c in self.stop_confidences)))
 
 
 class Perceiver(Protocol):
@@ -291,6 +311,8 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
     write_atomic(out_dir / "report.md", render_markdown(report).encode())
     plot_accuracy_curves({c: v["agents"] for c, v in report["conditions"].items()}, out_dir / "accuracy_vs_looks.png")
     plot_timing({c: v["agents"] for c, v in report["conditions"].items()}, out_dir / "timing.png")
+    plot_accuracy_vs_looks({c: v["agents"] for c, v in report["conditions"].items()},
+                           out_dir / "accuracy_vs_looks_pareto.png")
     if trajectory_logs:
         plot_trajectories([(f"{trajectory_agent}: {t}", log) for t, log in _pick_trajectories(trajectory_logs)],
                           table.class_names, out_dir / "trajectories.png")
@@ -362,5 +384,6 @@ def render_markdown(report: dict) -> str:
                                  f"{m['mean_observations']:.2f} | {_fmt(m['steps_to_90'], 2)} |")
     else:
         lines.append("No ablation policies were given (evaluate `--policy NAME=DIR` adds one).")
-    lines += ["", "Plots: `accuracy_vs_looks.png`, `trajectories.png`, `timing.png`.", ""]
+    lines += ["", "Plots: `accuracy_vs_looks.png`, `accuracy_vs_looks_pareto.png` (final accuracy against mean "
+              "looks; NAME@VALUE rows joined into one curve per NAME), `trajectories.png`, `timing.png`.", ""]
     return "\n".join(lines)

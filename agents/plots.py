@@ -73,6 +73,36 @@ def plot_accuracy_curves(conditions: Mapping[str, Mapping[str, Mapping]], path: 
     _save(figure, path)
 
 
+def plot_accuracy_vs_looks(conditions: Mapping[str, Mapping[str, Mapping]], path: str | os.PathLike) -> None:
+    """Final accuracy against mean looks, one panel per condition. Agents named ``NAME@VALUE``
+    (threshold or budget rows) and a plain ``NAME`` beside them form one curve per NAME, ordered
+    by looks and labelled with VALUE; every other agent is one point. Up and left is better."""
+    figure, axes = plt.subplots(1, len(conditions), figsize=(7 * len(conditions), 5), squeeze=False)
+    for axis, (condition, agents) in zip(axes[0], conditions.items()):
+        groups: dict[str, list[tuple[str, Mapping]]] = {}
+        for name, metrics in agents.items():
+            base, _, value = name.partition("@")
+            groups.setdefault(base, []).append((value, metrics))
+        for base, members in groups.items():
+            members.sort(key=lambda member: member[1]["mean_observations"])
+            looks = [m["mean_observations"] for _, m in members]
+            accuracy = [m["final_accuracy"] for _, m in members]
+            if len(members) > 1:
+                axis.plot(looks, accuracy, marker="o", label=base)
+                for (value, _), x, y in zip(members, looks, accuracy):
+                    axis.annotate(value or "default", (x, y), textcoords="offset points", xytext=(4, -10),
+                                  fontsize=7)
+            else:
+                axis.scatter(looks, accuracy, marker="*" if base.startswith("proposed") else "s", s=80,
+                             zorder=3, label=base)
+        axis.set_title(f"{condition}: final accuracy against looks (up-left is better)")
+        axis.set_xlabel("mean looks per episode")
+        axis.set_ylabel("final accuracy")
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=7)
+    _save(figure, path)
+
+
 def plot_timing(conditions: Mapping[str, Mapping[str, Mapping]], path: str | os.PathLike) -> None:
     """Median decision, step and episode times per agent (clean condition), log scale."""
     agents = next(iter(conditions.values()))

@@ -33,6 +33,8 @@ from models.look_table import LookTable
 
 DEFAULT_STOP_CONFIDENCE = 0.95
 """Shared confidence stop of the heuristic agents: stop once max_x b(x) reaches this."""
+THRESHOLD_AGENTS = ("greedy_eig", "random", "sweep")
+"""Agents with the confidence stop: ``NAME@C`` (e.g. ``sweep@0.99``) builds NAME stopping at C."""
 
 
 class Agent(Protocol):
@@ -118,15 +120,34 @@ class SweepAgent:
         return STOP_ACTION
 
 
-class GreedyEIGAgent:
-    """One-step lookahead: move to argmax_k [w * EIG(b) - lambda_1 * arc(k) - lambda_2].
+def expected_accuracy_gain(belief: np.ndarray, confusion: np.ndarray) -> float:
+    """E_z[max_x b(x | z)] - max_x b(x): how much one more look raises the chance that the
+    declared class (the argmax) is right, when the look's outcome z is the CNN's predicted class
+    with P(z | x) = ``confusion[x, z]``. Never negative: E_z[max b(.|z)] = sum_z max_x b(x) C[x, z]."""
+    joint = np.asarray(belief, dtype=np.float64)[:, None] * confusion
+    return float(joint.max(axis=0).sum() / joint.sum() - belief.max() / belief.sum())
 
-    EIG is the expected entropy reduction of one more look under the table's confusion matrix
-    (``models.belief.expected_information_gain``). That observation model does not depend on
-    the viewpoint, so the information term decides *whether* to look and the motion cost
-    decides *where* (the nearest unvisited viewpoint). The agent stops when the belief reaches
-    the confidence stop or when no move has a positive expected net gain (value of information
-    below the cost of a look).
+
+class GreedyEIGAgent:
+    """One-step lookahead on the env's reward: look once more (at the nearest unvisited
+    viewpoint) when the expected reward of "look, then declare" beats "declare now".
+
+    Declaring now is worth ``R_wrong + max b * (R_correct - R_wrong)`` in expectation; one more
+    look first changes that by ``dP * (R_correct - R_wrong)`` with ``dP`` =
+    :func:`expected_accuracy_gain`, earns ``w * EIG(b)`` of information reward
+    (``models.belief.expected_information_gain``) and costs ``lambda_2 + lambda_1 * arc``::
+
+        look  iff  max b < stop_confidence  and
+                   dP * (R_correct - R_wrong) + w * EIG  >  lambda_2 + lambda_1 * arc(nearest)
+
+    Both expectations use the table's confusion matrix as the observation model (outcome = the
+    CNN's predicted class). That model does not depend on the viewpoint, so the gain decides
+    *whether* to look and the motion cost decides *where* (the nearest unvisited viewpoint).
+    It is pessimistic: the env fuses the whole posterior, which carries more than its argmax,
+    and it is myopic (a look that only pays together with a second one is not taken), so the
+    confidence stop stays as an upper bound on confidence worth paying for. A wrong declaration
+    costing ``R_correct - R_wrong`` (2 with the defaults) is what keeps the agent looking while
+    the belief is unsure; an expected-information-only rule ignores that and stops too early.
     """
 
     name = "greedy_eig"
@@ -148,9 +169,17 @@ class GreedyEIGAgent:
         target = _nearest_unvisited(state.viewpoint, state.visited)
         if target == STOP_ACTION:
             return STOP_ACTION
-        gain = self.reward.info * expected_information_gain(state.belief, self.confusion)
-        cost = self.reward.move_per_m * arc_length_m(state.viewpoint, target, self.radius_m) + self.reward.look
-        return target if gain > cost else STOP_ACTION
+        return target if self.look_gain(state.belief) > self.look_cost(state.viewpoint, target) else STOP_ACTION
+
+    def look_gain(self, belief: np.ndarray) -> float:
+        """Expected reward of one more look before declaring, before its cost."""
+        w = self.reward
+        return ((w.correct - w.wrong) * expected_accuracy_gain(belief, self.confusion)
+                + w.info * expected_information_gain(belief, self.confusion))
+
+    def look_cost(self, viewpoint: int, target: int) -> float:
+        """lambda_2 + lambda_1 * arc of the move."""
+        return self.reward.look + self.reward.move_per_m * arc_length_m(viewpoint, target, self.radius_m)
 
 
 AgentFactory = Callable[[AgentContext], Agent]
@@ -186,12 +215,44 @@ POLICY_AGENTS = ("proposed", "model_free")
 """Agents that need a trained policy folder."""
 
 
+def parse_stop_confidence(text: str | float) -> float:
+    """A confidence stop in (0, 1]."""
+    value = float(text)
+    if not 0.0 < value <= 1.0:
+        raise ValueError(f"a stop confidence must lie in (0, 1], got {text!r}")
+    return value
+
+
+def _with_budget(context: AgentContext, value: str) -> AgentContext:
+    return replace(context, planning_budget=value)
+
+
+def _with_stop_confidence(context: AgentContext, value: str) -> AgentContext:
+    return replace(context, stop_confidence=parse_stop_confidence(value))
+
+
+AGENT_VARIANTS: dict[str, Callable[[AgentContext, str], AgentContext]] = {
+    "pomcp": _with_budget,
+    **{name: _with_stop_confidence for name in THRESHOLD_AGENTS},
+}
+"""Agents with a parameter in their name, ``NAME@VALUE``: how VALUE sets the context
+(``pomcp@200``: planning budget; ``sweep@0.99``: confidence stop)."""
+
+
+def variant_names(base: str, values) -> tuple[str, ...]:
+    """``NAME@VALUE`` per value (floats written with ``:g``: 0.99 -> ``sweep@0.99``)."""
+    if base not in AGENT_VARIANTS:
+        raise ValueError(f"{base!r} takes no @ parameter; those that do: {', '.join(AGENT_VARIANTS)}")
+    return tuple(f"{base}@{v:g}" if isinstance(v, float) else f"{base}@{v}" for v in values)
+
+
 def make_agent(name: str, context: AgentContext) -> Agent:
     """Build a registered agent; a name with a ``policy_dir`` but no entry is a PPO policy.
-    ``NAME@BUDGET`` (e.g. ``pomcp@200``) builds NAME with ``planning_budget=BUDGET``."""
-    base, sep, budget = name.partition("@")
-    if sep and base in AGENT_FACTORIES:
-        context = replace(context, planning_budget=budget)
+    ``NAME@VALUE`` builds NAME with the parameter of :data:`AGENT_VARIANTS` (``pomcp@200``:
+    ``planning_budget="200"``; ``sweep@0.99``: ``stop_confidence=0.99``)."""
+    base, sep, value = name.partition("@")
+    if sep and base in AGENT_VARIANTS:
+        context = AGENT_VARIANTS[base](context, value)
     else:
         base = name
     factory = AGENT_FACTORIES.get(base)

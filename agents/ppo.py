@@ -13,6 +13,13 @@ latest), ``training_curve.json`` and ``training_curve.png``.
 At deployment :class:`PPOAgent` runs the actor network as a few numpy matrix products (exported
 from the trained torch policy and checked against ``MaskablePPO.predict``), because SB3's
 ``predict`` spends most of its ~0.3 ms in input handling, not in the network.
+
+The observation stays the paper's policy state; what the network *sees* of the belief is the
+features extractor's business (:class:`LogBeliefFeatures`, on by default): in probability space
+a belief of 0.99 and one of 0.999 differ by 0.009, a tenth of the spread PPO's tanh units need to
+tell them apart, while the stop decision hinges on exactly that difference (the error rate drops
+tenfold). The extractor appends the scaled log-belief, log(1 - max b) and the log-margin between
+the two most likely classes; :class:`NumpyActor` applies the same transform.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ import torch
 from sb3_contrib import MaskablePPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
@@ -89,6 +97,9 @@ class TrainConfig:
     """Entropy bonus of the PPO loss."""
     net_arch: tuple[int, ...] = (64, 64)
     """Hidden layers of the actor and of the critic (tanh)."""
+    log_belief_features: bool = True
+    """Feed the networks :class:`LogBeliefFeatures` (observation + log-belief features) instead of
+    the raw observation; the observation space is the same either way."""
     checkpoint_every: int = 50_000
     """Env steps between checkpoints."""
     bench_steps: int = 20_000
@@ -122,6 +133,7 @@ class TrainConfig:
 
 def config_from_json(data: dict) -> TrainConfig:
     data = dict(data)
+    data.setdefault("log_belief_features", False)  # policies trained before the field existed
     data["reward"] = RewardWeights(**data["reward"])
     data["net_arch"] = tuple(data["net_arch"])
     for key in ("out_dir", "cnn_dir", "data_dir"):
@@ -154,12 +166,59 @@ def measure_env_steps_per_s(env: ActiveFLSEnv, steps: int, seed: int) -> float:
     return steps / elapsed
 
 
+LOG_FLOOR = 1e-6
+"""Smallest probability the log features resolve (the belief update's likelihood floor)."""
+
+
+def log_belief_features(observation, num_classes: int, xp=np):
+    """``[observation, s(b), s(1 - max b), s(b_1) - s(b_2)]`` with s(p) = 1 + log(max(p, LOG_FLOOR)) / 13.8.
+
+    ``observation`` is (..., D) with the belief (or latest posterior) in its first ``num_classes``
+    entries; s maps [1e-6, 1] onto [0, 1]; b_1 >= b_2 are the two largest entries. ``xp`` is
+    ``numpy`` or ``torch``: the one definition serves training (torch) and deployment (numpy).
+    """
+    scale = -float(np.log(LOG_FLOOR))
+    if xp is np:
+        def log(v):
+            return np.log(np.maximum(v, LOG_FLOOR))
+        cat, top2 = np.concatenate, lambda b: -np.sort(-b, axis=-1)[..., :2]
+    else:
+        def log(v):
+            return xp.log(xp.clamp(v, min=LOG_FLOOR))
+        cat, top2 = xp.cat, lambda b: xp.topk(b, 2, dim=-1).values
+    belief = observation[..., :num_classes]
+    top = top2(belief)
+    logs = log(belief) / scale + 1.0
+    error = log(1.0 - top[..., :1]) / scale + 1.0
+    margin = (log(top[..., :1]) - log(top[..., 1:2])) / scale
+    return cat([observation, logs, error, margin], -1)
+
+
+class LogBeliefFeatures(BaseFeaturesExtractor):
+    """SB3 features extractor: :func:`log_belief_features` of the observation (no parameters)."""
+
+    def __init__(self, observation_space, num_classes: int) -> None:
+        super().__init__(observation_space, int(observation_space.shape[0]) + num_classes + 2)
+        self.num_classes = int(num_classes)
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        return log_belief_features(observations, self.num_classes, xp=torch)
+
+
 class NumpyActor:
-    """The actor MLP of a trained SB3 policy as numpy arrays: masked argmax of the logits."""
+    """The actor of a trained SB3 policy as numpy arrays: features extractor (identity or
+    :class:`LogBeliefFeatures`), MLP, masked argmax of the logits."""
 
     _ACTIVATIONS = {nn.Tanh: np.tanh, nn.ReLU: lambda x: np.maximum(x, 0.0)}
 
     def __init__(self, policy) -> None:
+        extractor = policy.pi_features_extractor
+        if isinstance(extractor, LogBeliefFeatures):
+            self.log_features_classes: int | None = extractor.num_classes
+        elif isinstance(extractor, FlattenExtractor):
+            self.log_features_classes = None
+        else:
+            raise ValueError(f"cannot export features extractor {extractor!r}")
         self.layers: list[tuple[np.ndarray, np.ndarray]] = []
         self.activations = []
         modules = list(policy.mlp_extractor.policy_net) + [policy.action_net]
@@ -174,7 +233,10 @@ class NumpyActor:
                 raise ValueError(f"cannot export policy layer {module!r}")
 
     def act(self, observation: np.ndarray, action_mask: np.ndarray) -> int:
-        x = np.asarray(observation, dtype=np.float64)
+        x = np.asarray(observation, dtype=np.float32)  # what SB3's predict feeds the network
+        if self.log_features_classes is not None:
+            x = log_belief_features(x, self.log_features_classes)
+        x = x.astype(np.float64)
         for (weight, bias), activation in zip(self.layers, self.activations):
             x = x @ weight + bias
             if activation is not None:
@@ -203,7 +265,8 @@ class PPOAgent:
         config = config_from_json(json.loads(config_path.read_text())["config"])
         training = {"agent": config.agent, "orientation_features": config.orientation_features,
                     "info_reward": config.effective_reward.info > 0,
-                    "perturbed_probability": config.perturbed_probability, "timesteps": config.timesteps}
+                    "perturbed_probability": config.perturbed_probability, "timesteps": config.timesteps,
+                    "log_belief_features": config.log_belief_features}
         return cls(MaskablePPO.load(model_path, device="cpu"), config.env_options, config.agent, training)
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -316,11 +379,15 @@ def train_policy(config: TrainConfig, table: LookTable | None = None) -> Path:
                  if row["timesteps"] <= model.num_timesteps] if curve_path.is_file() else []
     else:
         arch = list(config.net_arch)
+        policy_kwargs = {"net_arch": {"pi": arch, "vf": arch}, "activation_fn": nn.Tanh}
+        if config.log_belief_features:
+            policy_kwargs.update(features_extractor_class=LogBeliefFeatures,
+                                 features_extractor_kwargs={"num_classes": table.num_classes})
         model = MaskablePPO(
             "MlpPolicy", vec_env, learning_rate=config.learning_rate, n_steps=config.n_steps,
             batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
             gae_lambda=config.gae_lambda, ent_coef=config.ent_coef, seed=config.seed, device="cpu",
-            policy_kwargs={"net_arch": {"pi": arch, "vf": arch}, "activation_fn": nn.Tanh}, verbose=0)
+            policy_kwargs=policy_kwargs, verbose=0)
         curve = []
     already = model.num_timesteps
     remaining = max(config.timesteps - already, 0)

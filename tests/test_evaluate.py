@@ -107,11 +107,34 @@ def test_evaluate_table_timing_without_perception(setup):
     assert "No ablation policies" in (root / "table-only" / "report.md").read_text()
 
 
+def test_threshold_rows_and_pareto_plot(setup):
+    root, table, _ = setup
+    config = EvaluateConfig(agents=("sweep", "greedy_eig", "all_views"), out_dir=root / "thresholds", episodes=30,
+                            conditions=("clean",), live_timing_episodes=0, stop_confidences=(0.5, 0.999))
+    assert config.threshold_agents == ("greedy_eig@0.5", "greedy_eig@0.999", "sweep@0.5", "sweep@0.999")
+    report = evaluate(config, table=table)
+    agents = report["conditions"]["clean"]["agents"]
+    assert set(agents) == {"sweep", "greedy_eig", "all_views", "greedy_eig@0.5", "greedy_eig@0.999",
+                           "sweep@0.5", "sweep@0.999"}
+    # a higher confidence stop never looks less on the same episodes
+    assert agents["sweep@0.5"]["mean_observations"] <= agents["sweep"]["mean_observations"] \
+        <= agents["sweep@0.999"]["mean_observations"]
+    assert "| clean | sweep@0.999 |" in (root / "thresholds" / "report.md").read_text()
+    assert (root / "thresholds" / "accuracy_vs_looks_pareto.png").stat().st_size > 0
+    with pytest.raises(ValueError, match="stop confidence"):
+        EvaluateConfig(stop_confidences=(0.0,))
+
+
 def test_cli_defaults():
     parser = argparse.ArgumentParser()
     evaluate_command.register(parser.add_subparsers())
     args = parser.parse_args(["evaluate", "--policy", "proposed_no_info=/tmp/x", "--episodes", "7"])
     assert args.agents.split(",") == list(DEFAULT_AGENTS) and args.episodes == 7
     assert args.policy == [("proposed_no_info", Path("/tmp/x"))]
+    assert args.stop_confidences == () and args.pomcp_budgets == ()
+    args = parser.parse_args(["evaluate", "--stop-confidences", "0.9,0.99,0.999", "--pomcp-budgets", "50,20ms"])
+    assert args.stop_confidences == (0.9, 0.99, 0.999) and args.pomcp_budgets == ("50", "20ms")
+    with pytest.raises(SystemExit):
+        parser.parse_args(["evaluate", "--stop-confidences", "0.9,high"])
     with pytest.raises(SystemExit):
         parser.parse_args(["evaluate", "--policy", "no-equals-sign"])

@@ -38,9 +38,13 @@ class Preset:
     """Test episodes per condition."""
     pomcp_budgets: tuple[str, ...] = ("50", "200", "800")
     """POMCP rows: simulations per decision (or "NNms")."""
+    stop_confidences: tuple[float, ...] = (0.95, 0.99, 0.999)
+    """Extra rows of the confidence-stop baselines (``sweep@0.99`` ...): the PPO policies choose
+    when to stop, so they are compared with each baseline's accuracy/looks curve, not one point."""
 
 
 PRESETS = {
+    # 200k env steps: ~60 s per policy on a free core (TrainConfig defaults, log-belief features)
     "quick": Preset(cnn_max_epochs=40, ppo_timesteps=200_000, episodes=2000),
     "paper": Preset(cnn_max_epochs=60, ppo_timesteps=1_000_000, episodes=5000),
 }
@@ -116,11 +120,13 @@ def run(args: argparse.Namespace) -> int:
 
     t = _stage(f"4/4 evaluation ({preset.episodes} test episodes per condition, every agent on the same ones)")
     evaluate(EvaluateConfig(out_dir=out, episodes=preset.episodes, seed=args.seed, cnn_dir=cnn_dir,
-                            data_dir=data_dir, policy_dirs=tuple(policy_dirs), pomcp_budgets=preset.pomcp_budgets),
+                            data_dir=data_dir, policy_dirs=tuple(policy_dirs), pomcp_budgets=preset.pomcp_budgets,
+                            stop_confidences=preset.stop_confidences),
              table=table)
     print(f"[{time.perf_counter() - t:.0f} s]\n")
     print((out / "report.md").read_text())
-    print(f"outputs in {out}: report.json, report.md, accuracy_vs_looks.png, trajectories.png, timing.png; "
+    print(f"outputs in {out}: report.json, report.md, accuracy_vs_looks.png, accuracy_vs_looks_pareto.png, "
+          f"trajectories.png, timing.png; "
           f"CNN report {cnn_dir / 'cnn_report.json'}; policies under {out / 'ppo'}")
     print(f"demo finished in {(time.perf_counter() - started) / 60:.1f} min")
     return 0

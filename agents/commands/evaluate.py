@@ -16,6 +16,16 @@ def _policy(value: str) -> tuple[str, Path]:
     return name, Path(folder)
 
 
+def _comma_list(cast):
+    """argparse type: ``"a,b"`` -> (cast(a), cast(b)); empty items are skipped."""
+    def parse(text: str) -> tuple:
+        try:
+            return tuple(cast(item) for item in text.split(",") if item)
+        except ValueError as error:
+            raise argparse.ArgumentTypeError(f"{text!r}: {error}") from error
+    return parse
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     d = EvaluateConfig()
     parser = subparsers.add_parser("evaluate", help="compare viewpoint agents on the test sectors",
@@ -33,7 +43,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--conditions", default=",".join(d.conditions), help=f"subset of {','.join(CONDITIONS)}")
     parser.add_argument("--stop-confidence", type=float, default=d.stop_confidence,
                         help="confidence stop of random, sweep and greedy_eig")
-    parser.add_argument("--pomcp-budgets", default="",
+    parser.add_argument("--stop-confidences", type=_comma_list(float), default=(),
+                        help="comma-separated extra confidence stops (e.g. 0.9,0.99,0.999): one row NAME@C each "
+                             "for greedy_eig, random and sweep, and accuracy_vs_looks_pareto.png")
+    parser.add_argument("--pomcp-budgets", type=_comma_list(str), default=(),
                         help="comma-separated POMCP budgets per decision, N simulations or Tms (e.g. 50,200,800): "
                              "one agent row pomcp@BUDGET each, and pomcp_budget.png")
     parser.add_argument("--live-timing-episodes", type=int, default=d.live_timing_episodes,
@@ -50,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
         agents=tuple(a for a in args.agents.split(",") if a), out_dir=args.out, episodes=args.episodes,
         seed=args.seed, cnn_dir=args.cnn, data_dir=args.data_dir, policy_dirs=tuple(args.policy),
         conditions=tuple(c for c in args.conditions.split(",") if c), stop_confidence=args.stop_confidence,
-        pomcp_budgets=tuple(b for b in args.pomcp_budgets.split(",") if b),
+        pomcp_budgets=args.pomcp_budgets, stop_confidences=args.stop_confidences,
         live_timing_episodes=args.live_timing_episodes, rerun_dir=args.rerun_dir,
         rerun_episodes=args.rerun_episodes, source=args.source)
     evaluate(config, table=source_table(args))
