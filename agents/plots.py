@@ -76,7 +76,8 @@ def plot_accuracy_curves(conditions: Mapping[str, Mapping[str, Mapping]], path: 
 def plot_accuracy_vs_looks(conditions: Mapping[str, Mapping[str, Mapping]], path: str | os.PathLike) -> None:
     """Final accuracy against mean looks, one panel per condition. Agents named ``NAME@VALUE``
     (threshold or budget rows) and a plain ``NAME`` beside them form one curve per NAME, ordered
-    by looks and labelled with VALUE; every other agent is one point. Up and left is better."""
+    by looks and labelled with VALUE (the plain NAME, at its default parameter, is left unlabelled);
+    every other agent is one point. Looks on a log axis (1 to 8). Up and left is better."""
     figure, axes = plt.subplots(1, len(conditions), figsize=(7 * len(conditions), 5), squeeze=False)
     for axis, (condition, agents) in zip(axes[0], conditions.items()):
         groups: dict[str, list[tuple[str, Mapping]]] = {}
@@ -90,13 +91,17 @@ def plot_accuracy_vs_looks(conditions: Mapping[str, Mapping[str, Mapping]], path
             if len(members) > 1:
                 axis.plot(looks, accuracy, marker="o", label=base)
                 for (value, _), x, y in zip(members, looks, accuracy):
-                    axis.annotate(value or "default", (x, y), textcoords="offset points", xytext=(4, -10),
-                                  fontsize=7)
+                    if value:
+                        axis.annotate(value, (x, y), textcoords="offset points", xytext=(4, -10), fontsize=7)
             else:
                 axis.scatter(looks, accuracy, marker="*" if base.startswith("proposed") else "s", s=80,
                              zorder=3, label=base)
         axis.set_title(f"{condition}: final accuracy against looks (up-left is better)")
-        axis.set_xlabel("mean looks per episode")
+        axis.set_xscale("log")
+        ticks = [1, 1.5, 2, 3, 4, 6, 8]
+        axis.set_xticks(ticks, [f"{t:g}" for t in ticks])
+        axis.minorticks_off()
+        axis.set_xlabel("mean looks per episode (log scale)")
         axis.set_ylabel("final accuracy")
         axis.grid(alpha=0.3)
         axis.legend(fontsize=7)
