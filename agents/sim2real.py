@@ -9,7 +9,8 @@ frames (even sectors, guard bands dropped; models/splits.py):
 - ``sim_pretrained`` at k: that sim CNN fine-tuned on the same k real images as ``real_only``.
 
 Every fit runs a fixed number of optimiser steps (no early stopping, so no test or validation
-frame steers training) with the augmentation of models/train_cnn.py. Each arm/seed result is
+frame steers training) with the augmentation and optimiser of models/train_cnn.py, the same
+for every arm. Each arm/seed result is
 cached as ``DIR/results/<arm>-<k>-seed<s>.json`` with the config hash, and each sim CNN as
 ``DIR/models/sim-seed<s>.pt``, so an interrupted run resumes where it stopped.
 
@@ -71,9 +72,8 @@ class Sim2RealConfig:
     real_steps: int = 150
     """Optimiser steps of real-only training, at every k."""
     finetune_steps: int = 150
-    """Optimiser steps of fine-tuning the sim CNN, at every k."""
-    finetune_learning_rate: float = 1e-3
-    """Peak learning rate of fine-tuning (lower than from scratch)."""
+    """Optimiser steps of fine-tuning the sim CNN, at every k (same optimiser as from scratch:
+    a lower peak learning rate, 1e-3, kept too much of the sim features; docs/sim2real.md)."""
     policy_timesteps: int = 30_000
     """PPO env steps of the sim-trained policy (0 skips the active-recognition part)."""
     policy_episodes: int = 1000
@@ -234,9 +234,8 @@ class Sim2RealExperiment:
                             desc=f"real k={k} seed {seed}").model
             else:
                 init = self.sim_model(seed).state_dict()
-                tune = dataclasses.replace(cfg.cnn, learning_rate=cfg.finetune_learning_rate)
                 epochs = _epochs_for(cfg.finetune_steps, index.size, cfg.cnn.batch_size)
-                model = fit(real, index, None, len(self._class_names), tune, seed=seed, epochs=epochs,
+                model = fit(real, index, None, len(self._class_names), cfg.cnn, seed=seed, epochs=epochs,
                             desc=f"fine-tune k={k} seed {seed}", init_state_dict=init).model
         return self._store(path, {"arm": arm, "k": k, "seed": seed, "train_images": images,
                                   "test_accuracy": self.test_accuracy(model),
