@@ -33,12 +33,12 @@ from tqdm.auto import tqdm
 
 from agents.env import DEFAULT_RADIUS_M, STOP_ACTION, ActiveFLSEnv, EpisodeSpec, RewardWeights
 from agents.metrics import EpisodeLog, summarize
-from agents.plots import (plot_accuracy_curves, plot_accuracy_vs_looks, plot_timing, plot_trajectories,
-                          write_atomic)
+from agents.plots import plot_accuracy_curves, plot_accuracy_vs_looks, plot_timing, plot_trajectories
 from agents.ppo import DEFAULT_POLICY_ROOT
 from agents.policies import (DEFAULT_STOP_CONFIDENCE, POLICY_AGENTS, THRESHOLD_AGENTS, Agent, AgentContext,
                              make_agent, parse_stop_confidence, variant_names)
 from agents.pomcp import PlanningBudget, plot_budget_curve
+from models.atomic_file import write_atomic
 from models.look_table import LookTable, SequenceLooks
 from models.paths import RUNS_DIR
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -20,20 +19,7 @@ import numpy as np  # noqa: E402
 
 from agents.env import NUM_VIEWPOINTS, VIEWPOINT_SPACING_DEG  # noqa: E402
 from agents.metrics import EpisodeLog  # noqa: E402
-
-
-def write_atomic(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to a temporary file next to ``path``, then rename it into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+from models.atomic_file import write_atomic  # noqa: E402
 
 
 def _save(figure: plt.Figure, path: str | os.PathLike) -> None:

@@ -365,7 +365,8 @@ def plot_budget_curve(conditions: dict[str, dict[str, dict]], agents: tuple[str,
     budget order) per condition, with the reference agents that were evaluated as flat lines."""
     import io
 
-    from agents.plots import plt, write_atomic  # local: plotting is not needed to plan
+    from agents.plots import plt  # local: plotting is not needed to plan
+    from models.atomic_file import write_atomic
 
     keys = (("final_accuracy", "final accuracy"), ("mean_observations", "mean looks"),
             ("decision_ms_median", "median decision time [ms]"))

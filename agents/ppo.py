@@ -43,7 +43,8 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from agents.env import DEFAULT_RADIUS_M, ENV_ID, STOP_ACTION, ActiveFLSEnv, DecisionState, RewardWeights
-from agents.plots import plot_training_curve, write_atomic
+from agents.plots import plot_training_curve
+from models.atomic_file import write_atomic
 from models.look_table import LookTable
 from models.paths import RUNS_DIR
 

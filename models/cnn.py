@@ -9,13 +9,13 @@ a millisecond on one CPU thread.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
 from torch import nn
+
+from models.atomic_file import atomic_path
 
 CHECKPOINT_FORMAT = 1
 
@@ -47,16 +47,8 @@ class SonarCNN(nn.Module):
 
 def save_checkpoint(path: Path, payload: dict) -> None:
     """Atomic torch.save: a temporary file in the same folder, then rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save({"format": CHECKPOINT_FORMAT, **payload}, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_path(path) as temporary:
+        torch.save({"format": CHECKPOINT_FORMAT, **payload}, temporary)
 
 
 def load_checkpoint(path: Path) -> dict:

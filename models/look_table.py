@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from models.atomic_file import atomic_path
 
 PARTITIONS = ("train", "val", "test", "dropped")
 """Partition codes stored per frame (index into this tuple)."""
@@ -67,15 +68,8 @@ class LookTable:
             for field in ("azimuth_deg", "partition", "posterior", "orientation_deg"):
                 arrays[f"{i}/{field}"] = getattr(seq, field)
         arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
-        os.close(fd)
-        try:
-            np.savez_compressed(tmp, **arrays)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        with atomic_path(path, suffix=".npz") as temporary:
+            np.savez_compressed(temporary, **arrays)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "LookTable":

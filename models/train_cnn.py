@@ -11,8 +11,6 @@ Test frames are touched once, for the report.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -23,6 +21,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from models import augment
+from models.atomic_file import write_atomic
 from models.calibration import expected_calibration_error, fit_temperature, nll, softmax
 from models.cnn import CNNConfig, SonarCNN, config_dict, save_checkpoint
 from models.preprocess import INPUT_SIZE, preprocess
@@ -240,13 +239,6 @@ def _evaluation_views(frames: FrameSet, idx: np.ndarray, kind: str) -> list[np.n
     return views
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as handle:
-        handle.write(text)
-    os.replace(tmp, path)
-
-
 def train_cnn(config: CNNTrainConfig, data_dir: Path, out_dir: Path) -> dict:
     """Train, calibrate and evaluate; write ``out_dir/cnn.pt`` and ``out_dir/cnn_report.json``."""
     started = time.perf_counter()
@@ -359,5 +351,5 @@ def train_cnn(config: CNNTrainConfig, data_dir: Path, out_dir: Path) -> dict:
         "data_manifest_hash": manifest_hash,
         "train_config": asdict(config),
     })
-    _atomic_write_text(out_dir / "cnn_report.json", json.dumps(report, indent=2))
+    write_atomic(out_dir / "cnn_report.json", json.dumps(report, indent=2).encode())
     return report

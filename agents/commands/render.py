@@ -19,13 +19,13 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from models.atomic_file import write_atomic
 from sim.catalogue import CATALOGUE, DEBRIS_NAMES, POSES, STANDING
 from sim.scene import NUM_VIEWPOINTS, SceneLabel, SonarFrame, SonarScene, viewpoint_angle_deg
 from sonar_render import PRESETS, label_box
@@ -65,19 +65,6 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
 # ----- writing files -------------------------------------------------------------------------
 
 
-def write_atomically(path: Path, payload: bytes) -> None:
-    """Write to a temporary file in the same folder, then rename over `path`."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            stream.write(payload)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-
-
 def _png_bytes(image: np.ndarray) -> bytes:
     ok, encoded = cv2.imencode(".png", image)
     if not ok:
@@ -92,11 +79,11 @@ def _npy_bytes(array: np.ndarray) -> bytes:
 
 
 def write_frame(frame: SonarFrame, out_dir: Path) -> None:
-    write_atomically(out_dir / "polar.png", _png_bytes(frame.polar_u8))
-    write_atomically(out_dir / "fan.png", _png_bytes(frame.fan))
-    write_atomically(out_dir / "polar.npy", _npy_bytes(frame.polar.astype(np.float32)))
-    write_atomically(out_dir / "labels.npy", _npy_bytes(frame.labels))
-    write_atomically(out_dir / "meta.json", json.dumps(frame.meta, indent=2).encode())
+    write_atomic(out_dir / "polar.png", _png_bytes(frame.polar_u8))
+    write_atomic(out_dir / "fan.png", _png_bytes(frame.fan))
+    write_atomic(out_dir / "polar.npy", _npy_bytes(frame.polar.astype(np.float32)))
+    write_atomic(out_dir / "labels.npy", _npy_bytes(frame.labels))
+    write_atomic(out_dir / "meta.json", json.dumps(frame.meta, indent=2).encode())
 
 
 # ----- render --------------------------------------------------------------------------------
@@ -171,7 +158,7 @@ def write_gallery(scene: SonarScene, data_dir: Path, out_dir: Path, rng: np.rand
     figure.savefig(buffer, format="png", dpi=100)
     plt.close(figure)
     path = out_dir / "gallery.png"
-    write_atomically(path, buffer.getvalue())
+    write_atomic(path, buffer.getvalue())
     return path
 
 
@@ -260,6 +247,6 @@ def run_bench(args: argparse.Namespace) -> int:
                 results[f"raycast_ms_median{suffix}"] = round(raycast_ms, 3)
                 results[f"render_to_raycast_ratio{suffix}"] = round(frame_ms / raycast_ms, 2)
         results[f"{name}_rays"] = PRESETS[name].num_rays
-    write_atomically(args.json, json.dumps(results, indent=2).encode())
+    write_atomic(args.json, json.dumps(results, indent=2).encode())
     print(json.dumps(results, indent=2))
     return 0
