@@ -20,10 +20,10 @@ from typing import Sequence
 import numpy as np
 
 from agents.env import NUM_VIEWPOINTS
+from models.calibration import calibration_error
 
 WILSON_Z_95 = 1.959963984540054
 ACCURACY_THRESHOLD = 0.90
-ECE_BINS = 10
 
 
 @dataclass(frozen=True)
@@ -93,21 +93,6 @@ def wilson_interval(successes: float, trials: int, z: float = WILSON_Z_95) -> tu
     return float(max(0.0, centre - half)), float(min(1.0, centre + half))
 
 
-def expected_calibration_error(confidence: Sequence[float], correct: Sequence[bool], bins: int = ECE_BINS) -> float:
-    """Sum over equal-width confidence bins of |accuracy - mean confidence| x bin share."""
-    confidence = np.asarray(confidence, dtype=np.float64)
-    correct = np.asarray(correct, dtype=np.float64)
-    if confidence.size == 0 or confidence.shape != correct.shape:
-        raise ValueError("confidence and correct must be non-empty and of equal length")
-    index = np.minimum((confidence * bins).astype(int), bins - 1)
-    ece = 0.0
-    for b in range(bins):
-        members = index == b
-        if members.any():
-            ece += members.mean() * abs(correct[members].mean() - confidence[members].mean())
-    return float(ece)
-
-
 def _median(values: Sequence[float]) -> float | None:
     return float(np.median(values)) if len(values) else None
 
@@ -135,6 +120,6 @@ def summarize(logs: Sequence[EpisodeLog], step_ms: Sequence[float], episode_ms: 
         "step_ms_median": _median(step_ms),
         "episode_ms_median": _median(episode_ms),
         "timing_source": timing_source,
-        "ece_final_belief": expected_calibration_error([log.final_confidence for log in logs],
+        "ece_final_belief": calibration_error([log.final_confidence for log in logs],
                                                        [log.correct for log in logs]),
     }

@@ -19,19 +19,26 @@ def nll(probabilities: np.ndarray, labels: np.ndarray) -> float:
     return float(-np.mean(np.log(np.maximum(picked, 1e-12))))
 
 
-def expected_calibration_error(probabilities: np.ndarray, labels: np.ndarray, bins: int = ECE_BINS) -> float:
-    """Top-label ECE with equal-width confidence bins."""
-    probabilities = np.asarray(probabilities)
-    confidence = probabilities.max(axis=1)
-    correct = probabilities.argmax(axis=1) == np.asarray(labels)
-    edges = np.linspace(0.0, 1.0, bins + 1)
-    which = np.clip(np.digitize(confidence, edges[1:-1]), 0, bins - 1)
+def calibration_error(confidence, correct, bins: int = ECE_BINS) -> float:
+    """Expected calibration error: over equal-width confidence bins, the bin share times
+    |accuracy - mean confidence|."""
+    confidence = np.asarray(confidence, dtype=np.float64)
+    correct = np.asarray(correct, dtype=np.float64)
+    if confidence.size == 0 or confidence.shape != correct.shape:
+        raise ValueError("confidence and correct must be non-empty and of equal length")
+    index = np.minimum((confidence * bins).astype(int), bins - 1)
     ece = 0.0
     for b in range(bins):
-        in_bin = which == b
-        if in_bin.any():
-            ece += in_bin.mean() * abs(correct[in_bin].mean() - confidence[in_bin].mean())
+        members = index == b
+        if members.any():
+            ece += members.mean() * abs(correct[members].mean() - confidence[members].mean())
     return float(ece)
+
+
+def expected_calibration_error(probabilities: np.ndarray, labels: np.ndarray, bins: int = ECE_BINS) -> float:
+    """Top-label ECE of class probabilities (rows) against true labels."""
+    probabilities = np.asarray(probabilities)
+    return calibration_error(probabilities.max(axis=1), probabilities.argmax(axis=1) == np.asarray(labels), bins)
 
 
 def fit_temperature(logits: np.ndarray, labels: np.ndarray) -> float:

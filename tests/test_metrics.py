@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from agents.metrics import (EpisodeLog, accuracy_by_observations, expected_calibration_error, steps_to_threshold,
+from models.calibration import calibration_error
+from agents.metrics import (EpisodeLog, accuracy_by_observations, steps_to_threshold,
                             summarize, wilson_interval)
 
 
@@ -50,12 +51,12 @@ def test_wilson_interval():
         wilson_interval(0, 0)
 
 
-def test_expected_calibration_error():
-    assert expected_calibration_error([0.95, 0.95], [True, True]) == pytest.approx(0.05)
+def test_calibration_error():
+    assert calibration_error([0.95, 0.95], [True, True]) == pytest.approx(0.05)
     # two bins: (0.9 conf, 1/2 right) and (0.55 conf, 1/2 right), each half the episodes
-    ece = expected_calibration_error([0.9, 0.9, 0.55, 0.55], [True, False, True, False])
+    ece = calibration_error([0.9, 0.9, 0.55, 0.55], [True, False, True, False])
     assert ece == pytest.approx(0.5 * 0.4 + 0.5 * 0.05)
-    assert expected_calibration_error([1.0], [True]) == 0.0  # confidence 1 falls in the top bin
+    assert calibration_error([1.0], [True]) == 0.0  # confidence 1 falls in the top bin
 
 
 def test_summarize():
