@@ -9,6 +9,7 @@ def test_write_atomic_replaces_whole_file(tmp_path):
     write_atomic(target, b"second")
     assert target.read_bytes() == b"second"
     assert [p.name for p in target.parent.iterdir()] == ["out.json"]
+    assert target.stat().st_mode & 0o044 == 0o044  # readable by others, like a plain write
 
 
 def test_failed_write_leaves_nothing_behind(tmp_path):
