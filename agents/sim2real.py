@@ -36,8 +36,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from agents.plots import write_atomic
 from agents.synthetic import SyntheticConfig, generate
+from models.atomic_file import write_atomic
 from models.calibration import fit_temperature, softmax
 from models.cnn import build_model, config_dict, load_checkpoint, save_checkpoint
 from models.preprocess import preprocess

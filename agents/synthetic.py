@@ -21,14 +21,13 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import cv2
 import numpy as np
 from tqdm import tqdm
 
+from models.atomic_file import write_atomic
 from sim.catalogue import DEBRIS_NAMES, debris_spec
 from sim.scene import SonarScene, TargetLayout
 from sim.view_source import CropSpec, SimTarget, SimViewSource
@@ -202,19 +201,6 @@ def draw_view_source(config: SyntheticConfig, draw: SceneDraw) -> tuple[SimViewS
 
 def frame_path(out_dir: Path, draw: SceneDraw, index: int) -> Path:
     return Path(out_dir) / draw.object_name / f"object-{draw.file_pose}-frame-{index:03d}.png"
-
-
-def write_atomic(path: Path, payload: bytes) -> None:
-    """Write to a temporary file in the same folder, then rename it into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            stream.write(payload)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
 
 
 def _png(image: np.ndarray) -> bytes:

@@ -8,15 +8,13 @@ import numpy as np
 
 from agents.cli import main
 from agents.sim2real import k_shot_indices
-from models.splits import TRAIN
+from models.splits import TRAIN, crossfit_fold, sector_partition
 from models.train_cnn import FrameSet
 
 
 def test_k_shot_draws_k_training_frames_per_class():
     labels = np.repeat(np.arange(3), 40)
     azimuth = np.tile(np.linspace(0, 360, 40, endpoint=False), 3)
-    from models.splits import crossfit_fold, sector_partition
-
     frames = FrameSet([None] * 120, labels, azimuth, labels, sector_partition(azimuth), crossfit_fold(azimuth))
     picked = k_shot_indices(frames, "5", np.random.default_rng(0))
     assert np.bincount(labels[picked]).tolist() == [5, 5, 5]
