@@ -86,7 +86,7 @@ class EvaluateConfig:
     """Untimed episodes per agent before timing."""
     trajectory_agent: str = "proposed"
     """Agent whose episodes the trajectory plot shows (falls back to the first agent)."""
-    source: str = "turntable"
+    source: str = "real"
     """View source name written to the protocol."""
     rerun_dir: Path | None = None
     """Folder for rerun recordings (agents.recording) of the first ``rerun_episodes`` episodes of

@@ -304,7 +304,7 @@ class Sim2RealExperiment:
             report = evaluate(EvaluateConfig(
                 agents=agents, out_dir=active_dir / name, episodes=cfg.policy_episodes, seed=0,
                 cnn_dir=cnn_dir, policy_dirs=(("proposed", policy_dir),), conditions=("clean",),
-                live_timing_episodes=0, warmup_episodes=0, source="sim" if name == "sim_episodes" else "turntable"),
+                live_timing_episodes=0, warmup_episodes=0, source="sim" if name == "sim_episodes" else "real"),
                 table=table)
             results[name] = {agent: {key: m[key] for key in ("final_accuracy", "accuracy_by_observations",
                                                               "mean_observations", "steps_to_90")}

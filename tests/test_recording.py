@@ -157,8 +157,9 @@ def test_episode_command_accepts_only_known_sources():
     episode_command.register(parser.add_subparsers())
     args = parser.parse_args(["episode", "--agent", "sweep", "--seed", "2", "--rerun", "x.rrd"])
     assert (args.source, args.agent, args.seed, args.rerun) == ("real", "sweep", 2, Path("x.rrd"))
+    assert parser.parse_args(["episode", "--source", "sim", "--agent", "sweep"]).source == "sim"
     with pytest.raises(SystemExit):
-        parser.parse_args(["episode", "--source", "sim", "--agent", "sweep"])
+        parser.parse_args(["episode", "--source", "holoocean", "--agent", "sweep"])
 
 
 def test_evaluate_records_k_episodes_per_agent_and_condition(table, tmp_path):

@@ -16,7 +16,7 @@ def add_data_dir(parser: argparse.ArgumentParser) -> None:
                         help="real dataset folder (default: $ACTIVE_FLS_DATA, else data/marine-debris-turntable)")
 
 
-SOURCES = ("turntable", "sim")
+SOURCES = ("real", "sim")
 """View sources of episodes: the real turntable frames or rendered sim targets (agents/sim_looks.py)."""
 
 
@@ -28,7 +28,7 @@ def add_source(parser: argparse.ArgumentParser) -> None:
 def source_table(args: argparse.Namespace):
     """The look table of ``--source sim`` (rendered and cached on first use), None for the
     turntable (the command then loads its CNN's cached real table)."""
-    if args.source == "turntable":
+    if args.source == "real":
         return None
     from agents.sim_looks import sim_look_table  # local: only sim episodes need MuJoCo
 

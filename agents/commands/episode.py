@@ -13,20 +13,14 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.commands.common import add_cnn_dir, add_data_dir
+from agents.commands.common import add_cnn_dir, add_data_dir, add_source, source_table
 from agents.env import DEFAULT_RADIUS_M, ActiveFLSEnv
 from agents.ppo import DEFAULT_POLICY_ROOT
-
-SOURCES = ("real",)
-"""View sources an episode can come from. ``sim`` joins once the simulated view source is wired
-into the env: add it here, and in ``run`` build its env, 3D world (the scene's layout) and
-images (rendered polar and fan frames with their label images) instead of the turntable's."""
-
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("episode", help="play (and optionally record) one test episode",
                                    description=__doc__.splitlines()[0])
-    parser.add_argument("--source", choices=SOURCES, default="real", help="where the looks come from")
+    add_source(parser)
     parser.add_argument("--agent", required=True, help="agent name (agents.policies.AGENT_FACTORIES)")
     parser.add_argument("--seed", type=int, default=0, help="draws the episode and seeds the agent")
     parser.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd", help="write a rerun recording here")
@@ -52,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if args.rerun is not None:
             check_writable_dir(Path(args.rerun).parent)
-        table = load_or_build_look_table(args.cnn, data_dir=args.data_dir, progress=True)
+        table = source_table(args) or load_or_build_look_table(args.cnn, data_dir=args.data_dir, progress=True)
         base_name = args.agent.partition("@")[0]
         policy_dir = args.policy or (DEFAULT_POLICY_ROOT / base_name if base_name in POLICY_AGENTS else None)
         agent = make_agent(args.agent, AgentContext(table=table, radius_m=args.radius_m, policy_dir=policy_dir))
