@@ -363,6 +363,11 @@ def train_policy(config: TrainConfig, table: LookTable | None = None) -> Path:
         table = load_or_build_look_table(config.cnn_dir, data_dir=config.data_dir, progress=True)
     out_dir = Path(config.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    summary_path = out_dir / "config.json"
+    if (out_dir / "policy.zip").is_file() and summary_path.is_file():
+        _check_resumable(config, summary_path)
+        if json.loads(summary_path.read_text())["timesteps_done"] >= config.timesteps:
+            return out_dir  # finished with these settings: nothing to do
 
     # Seeding: one seed for python/numpy/torch, per-env seeds derived from it.
     set_random_seed(config.seed)
@@ -396,6 +401,9 @@ def train_policy(config: TrainConfig, table: LookTable | None = None) -> Path:
     if remaining:
         model.learn(remaining, callback=_TrainingMonitor(config, curve), reset_num_timesteps=False)
     train_seconds = time.perf_counter() - train_start
+    # The final model is also the latest checkpoint, so a longer run resumes from it (not from
+    # an earlier checkpoint that would then overwrite policy.zip).
+    save_model(model, checkpoint_dir(out_dir) / f"ppo_{model.num_timesteps:09d}.zip")
     save_model(model, out_dir / "policy.zip")
     write_atomic(curve_path, json.dumps(curve).encode())
     plot_training_curve(curve, out_dir / "training_curve.png", title=f"PPO {config.agent}")
@@ -411,6 +419,6 @@ def train_policy(config: TrainConfig, table: LookTable | None = None) -> Path:
         "train_seconds": train_seconds,
         "final_accuracy_train": curve[-1]["accuracy"] if curve else None,
     }
-    write_atomic(out_dir / "config.json", json.dumps(summary, indent=2).encode())
+    write_atomic(summary_path, json.dumps(summary, indent=2).encode())
     return out_dir
 

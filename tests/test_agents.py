@@ -163,6 +163,10 @@ def test_ppo_smoke_train_resume_and_deploy(table, tmp_path, agent, changes):
     assert summary["env_steps_per_s"] > 0 and summary["timesteps_done"] >= 256
     assert latest_checkpoint(out).name == "ppo_000000256.zip"
 
+    finished = (out / "policy.zip").read_bytes()
+    train_policy(tiny(agent, out, **changes), table=table)  # same budget again: nothing changes
+    assert (out / "policy.zip").read_bytes() == finished
+
     resumed = train_policy(tiny(agent, out, **changes, timesteps=384), table=table)
     summary = json.loads((resumed / "config.json").read_text())
     assert summary["resumed_from"] == "ppo_000000256.zip" and summary["timesteps_done"] >= 384
