@@ -54,6 +54,7 @@ import rerun.blueprint as rrb
 
 from agents.env import NUM_VIEWPOINTS, STOP_ACTION, VIEWPOINT_SPACING_DEG, ActiveFLSEnv, EpisodeSpec
 from agents.policies import Agent
+from models.atomic_file import atomic_path
 from models.belief import entropy
 from models.look_table import LookTable
 from sim.catalogue import DEBRIS_NAMES, PLATFORM_NAME, POSES, STANDING
@@ -621,23 +622,14 @@ def write_recording(path: str | os.PathLike, record: EpisodeRecord, table: LookT
     """
     path = Path(path)
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        os.close(fd)
+        with atomic_path(path) as temporary:
+            stream = rr.RecordingStream(APPLICATION_ID, recording_id=path.stem, send_properties=False)
+            stream.save(temporary, default_blueprint=episode_blueprint())
+            log_episode(stream, record, table, metadata, world, images)
+            stream.flush()
+            stream.disconnect()
     except OSError as error:
         raise RecordingWriteError(f"cannot write recording {path}: {error.strerror or error}") from error
-    tmp = Path(tmp_name)
-    try:
-        stream = rr.RecordingStream(APPLICATION_ID, recording_id=path.stem, send_properties=False)
-        stream.save(tmp, default_blueprint=episode_blueprint())
-        log_episode(stream, record, table, metadata, world, images)
-        stream.flush()
-        stream.disconnect()
-        os.replace(tmp, path)
-    except OSError as error:
-        raise RecordingWriteError(f"cannot write recording {path}: {error.strerror or error}") from error
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 
