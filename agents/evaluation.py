@@ -4,7 +4,7 @@
 offset in an even sector, start viewpoint, perturbed draw per viewpoint) and replays exactly
 those episodes for every agent. Accuracies come from the cached look table; decision times are
 measured around ``agent.act`` in that run; whole-look and whole-episode times are measured live
-(frame read from disk, ``perception.observe``, belief update, decision) on the first
+(``perception.observe`` on the frame image, decoded in advance; belief update; decision) on the first
 ``live_timing_episodes`` episodes when a perception pipeline is given or can be loaded, all in
 this process on one thread after warm-up. Without one, step and episode times are the table
 run's and ``timing_source`` says ``table``.
@@ -137,19 +137,25 @@ class Perceiver(Protocol):
 
 
 class LiveLookSource:
-    """Runs a look live: read the frame image, then ``perception.observe`` (timing only)."""
+    """Runs a look live with ``perception.observe`` (timing only).
 
-    def __init__(self, perception: Perceiver) -> None:
+    The frames of the table are decoded from their PNG files once, up front: on a vehicle the
+    sonar hands over an image in memory, so reading files is not part of a look's time (the
+    GUIDE's ``step_ms``: preprocess, CNN, orientation, belief, decision)."""
+
+    def __init__(self, perception: Perceiver, table: LookTable) -> None:
         from models.turntable import read_gray  # local: only live timing reads images
 
-        self._read = read_gray
+        for sequence in table.sequences:
+            if not sequence.frame_paths:
+                raise ValueError(f"sequence {sequence.sequence_id} has no frame paths for live looks")
+        self._images = {sequence.sequence_id: [read_gray(Path(p)) for p in sequence.frame_paths]
+                        for sequence in table.sequences}
         self.perception = perception
 
     def look(self, sequence: SequenceLooks, frame: int, draw: int,
              rng: np.random.Generator) -> tuple[np.ndarray, float]:
-        if not sequence.frame_paths:
-            raise ValueError(f"sequence {sequence.sequence_id} has no frame paths for live looks")
-        observation = self.perception.observe(self._read(Path(sequence.frame_paths[frame])), rng=rng,
+        observation = self.perception.observe(self._images[sequence.sequence_id][frame], rng=rng,
                                               perturbed=draw > 0)
         return observation.posterior, float(observation.orientation_deg)
 
@@ -252,7 +258,7 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
                            stop_confidence=config.stop_confidence)
     agents = {name: make_agent(name, replace(context, policy_dir=config.policy_dir(name)))
               for name in config.all_agents}
-    live = LiveLookSource(perception) if perception is not None else None
+    live = LiveLookSource(perception, table) if perception is not None else None
     if config.rerun_dir is not None:
         from agents.recording import check_writable_dir
 
