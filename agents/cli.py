@@ -27,7 +27,8 @@ COMMAND_MODULES = [
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="active-fls", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="active-fls", description="Active multi-view target recognition with forward-looking sonar.")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     bench = commands.add_parser("bench", help="measure speed (one thread, after warm-up)")
     bench_targets = bench.add_subparsers(dest="target", required=True, metavar="TARGET")
