@@ -35,7 +35,10 @@ from sonar_render import (
     label_box,
 )
 
-NUM_VIEWPOINTS = 8
+DEFAULT_SONAR_TILT_DEG = 20.0
+"""Downward pitch of the sonar head below the UUV's body axis."""
+DEFAULT_STANDOFF_M = 3.0
+"""Horizontal distance from the sonar to the turntable centre, as in the real recordings."""
 
 
 class SceneLabel(enum.IntEnum):
@@ -49,13 +52,6 @@ class SceneLabel(enum.IntEnum):
 
 _LABEL_NAMES = {str(label.value): label.name.lower() for label in SceneLabel}
 """Label value (as a JSON key) to name, for the frame metadata."""
-
-
-def viewpoint_angle_deg(index: int, num_viewpoints: int = NUM_VIEWPOINTS) -> float:
-    """Azimuth of viewpoint `index` on the circle: 360 / num_viewpoints degrees apart."""
-    if not 0 <= index < num_viewpoints:
-        raise ValueError(f"viewpoint index must lie in [0, {num_viewpoints}), got {index}")
-    return 360.0 * index / num_viewpoints
 
 
 @dataclasses.dataclass(frozen=True)
@@ -144,7 +140,7 @@ class SonarScene:
         self,
         config: SonarConfig,
         *,
-        sonar_tilt_deg: float = 20.0,
+        sonar_tilt_deg: float = DEFAULT_SONAR_TILT_DEG,
         seafloor_reflectivity: float = SAND_REFLECTIVITY,
         altitude_jitter_m: float = 0.1,
         position_jitter_m: float = 0.05,

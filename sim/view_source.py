@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from sim.catalogue import STANDING
-from sim.scene import SceneLabel, SonarFrame, SonarScene, TargetLayout
+from sim.scene import DEFAULT_STANDOFF_M, SceneLabel, SonarFrame, SonarScene, TargetLayout
 from sonar_render import label_box
 
 
@@ -35,7 +35,7 @@ class SimTarget:
     """``standing`` or ``sideways``."""
     layout: TargetLayout = dataclasses.field(default_factory=lambda: TargetLayout(0.0, (0.0, 0.0), 0.0))
     """Yaw, position offset and altitude change of the draw."""
-    distance_m: float = 3.0
+    distance_m: float = DEFAULT_STANDOFF_M
     """Radius of the viewpoint circle."""
     on_platform: bool = True
     """Stand the object on the turntable disc, as in the real recordings."""

@@ -15,7 +15,8 @@ import pytest
 from agents.commands import render as render_command
 from sim.catalogue import CATALOGUE, DEBRIS_NAMES, SIDEWAYS, STANDING
 from sim.physics import SCENE_PATH, SONAR_GEOM_GROUP
-from sim.scene import NUM_VIEWPOINTS, SceneLabel, SonarScene, viewpoint_angle_deg
+from models.protocol import NUM_VIEWPOINTS, viewpoint_angle_deg
+from sim.scene import SceneLabel, SonarScene
 from sonar_render import ARIS_EXPLORER_3000
 
 DATASET_NAMES = (

@@ -27,7 +27,8 @@ import numpy as np
 
 from models.atomic_file import write_atomic
 from sim.catalogue import CATALOGUE, DEBRIS_NAMES, POSES, STANDING
-from sim.scene import NUM_VIEWPOINTS, SceneLabel, SonarFrame, SonarScene, viewpoint_angle_deg
+from models.protocol import NUM_VIEWPOINTS, viewpoint_angle_deg
+from sim.scene import SceneLabel, SonarFrame, SonarScene
 from sonar_render import PRESETS, label_box
 
 GALLERY_VIEWPOINTS = (0, 2, 4, 6)
