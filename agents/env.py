@@ -20,17 +20,14 @@ import numpy as np
 from gymnasium import spaces
 
 from models.belief import entropy, uniform_belief, update_belief
-from models.look_table import PARTITIONS, LookTable, SequenceLooks
-from models.splits import SECTOR_COUNT, usable_sector_range
+from models.look_table import LookTable, SequenceLooks
+from models.protocol import NUM_VIEWPOINTS, STOP_ACTION, VIEWPOINT_RADIUS_M, VIEWPOINT_SPACING_DEG
+from models.splits import PARTITIONS, SECTOR_COUNT, usable_sector_range
 
 ENV_ID = "ActiveFLS-v0"
-NUM_VIEWPOINTS = 8
-"""Viewpoints on the circle, 45 degrees apart (two sectors of the split, so parity is kept)."""
-VIEWPOINT_SPACING_DEG = 360.0 / NUM_VIEWPOINTS
-STOP_ACTION = NUM_VIEWPOINTS
-DEFAULT_RADIUS_M = 3.0
-"""Radius of the viewpoint circle: the ARIS images the target from a few metres."""
 OBSERVATION_MODES = ("belief", "model_free")
+REWARD_PARTS = ("reward_class", "reward_move", "reward_look", "reward_info", "reward_invalid")
+"""The reward terms every step reports in ``info`` (their sum is the reward)."""
 
 
 @dataclass(frozen=True)
@@ -81,7 +78,7 @@ class DecisionState:
     """Current viewpoint 0..7."""
     visited: np.ndarray
     """(8,) bool: viewpoints looked from."""
-    observations: int
+    looks_taken: int
     """Looks taken so far (1..8)."""
 
 
@@ -201,7 +198,7 @@ class ActiveFLSEnv(gym.Env):
         table: LookTable,
         partition: str = "train",
         perturbed_probability: float = 0.0,
-        radius_m: float = DEFAULT_RADIUS_M,
+        radius_m: float = VIEWPOINT_RADIUS_M,
         reward: RewardWeights | None = None,
         observation_mode: str = "belief",
         orientation_features: bool = True,
@@ -300,8 +297,7 @@ class ActiveFLSEnv(gym.Env):
         if not 0 <= action <= STOP_ACTION:
             raise ValueError(f"action must lie in 0..{STOP_ACTION}, got {action}")
         w = self.reward_weights
-        parts = {"reward_class": 0.0, "reward_move": 0.0, "reward_look": 0.0,
-                 "reward_info": 0.0, "reward_invalid": 0.0}
+        parts = dict.fromkeys(REWARD_PARTS, 0.0)
         distance = 0.0
         entropy_reduction = 0.0
         invalid = action != STOP_ACTION and bool(self._visited[action])
@@ -352,7 +348,7 @@ class ActiveFLSEnv(gym.Env):
             posterior=self._posterior,
             viewpoint=self._viewpoint,
             visited=self._visited.copy(),
-            observations=int(self._visited.sum()),
+            looks_taken=int(self._visited.sum()),
         )
 
     @property

@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from models.atomic_file import atomic_path
+from models.io import atomic_path
 
 CHECKPOINT_FORMAT = 1
 

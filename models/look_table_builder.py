@@ -24,10 +24,11 @@ from models.calibration import softmax
 from models.cnn import build_model, load_checkpoint
 from models.look_table import LookTable, SequenceLooks
 from models.orientation import OrientationEstimator
-from models.paths import resolve_data_dir
+from models.paths import resolve_data_dir, cnn_checkpoint
 from models.preprocess import preprocess
 from models.splits import TRAIN, crossfit_fold, sector_partition
 from models.turntable import Task, TurntableDataset, read_gray
+from models.threads import set_torch_threads
 
 DEFAULT_PERTURBED_DRAWS = 8
 PERTURBATION_SEED = 2024
@@ -41,7 +42,7 @@ def _table_key(checkpoint: Path, manifest_hash: str, perturbed_draws: int) -> st
 
 def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draws: int = DEFAULT_PERTURBED_DRAWS,
                      progress: bool = True, other_data: bool = False) -> LookTable:
-    checkpoint = Path(cnn_dir) / "cnn.pt"
+    checkpoint = cnn_checkpoint(cnn_dir)
     payload = load_checkpoint(checkpoint)
     task = Task(payload["train_config"]["grouping"], payload["train_config"]["crop"])
     dataset = TurntableDataset.open(resolve_data_dir(data_dir), task)
@@ -59,7 +60,7 @@ def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draw
     temperature = payload["temperature"]
     orientation = OrientationEstimator()
     sequences = []
-    torch.set_num_threads(1)
+    set_torch_threads(1)
     for s, (sequence_id, frames) in enumerate(tqdm(dataset.sequences.items(), desc="look table", disable=not progress)):
         azimuth = np.array([f.azimuth_deg for f in frames])
         partition = sector_partition(azimuth)
@@ -96,7 +97,7 @@ def load_or_build_look_table(cnn_dir: Path, data_dir: Path | None = None,
                              other_data: bool = False) -> LookTable:
     """The cached table of this checkpoint and data, built (and cached atomically) when missing."""
     cnn_dir = Path(cnn_dir)
-    checkpoint = cnn_dir / "cnn.pt"
+    checkpoint = cnn_checkpoint(cnn_dir)
     payload = load_checkpoint(checkpoint)
     manifest_hash = payload["data_manifest_hash"]
     if other_data:

@@ -30,3 +30,21 @@ def resolve_data_dir(explicit: str | os.PathLike | None = None) -> Path:
             f"{DATA_ENV_VAR}, or run `make data-link` next to ../shared/data (see data/README.md)"
         )
     return candidate
+
+
+# Default output folders and the file names every reader and writer agrees on.
+DEMO_DIR = RUNS_DIR / "demo"
+DEFAULT_CNN_DIR = DEMO_DIR / "cnn"
+DEFAULT_POLICY_ROOT = DEMO_DIR / "ppo"
+"""Default policy folders: DEFAULT_POLICY_ROOT / agent name."""
+DEFAULT_SIM_ROOT = RUNS_DIR / "sim"
+"""Where rendered sim episode targets are cached."""
+CNN_CHECKPOINT_NAME = "cnn.pt"
+CNN_REPORT_NAME = "cnn_report.json"
+POLICY_CONFIG_NAME = "config.json"
+POLICY_MODEL_NAME = "policy.zip"
+
+
+def cnn_checkpoint(cnn_dir: str | os.PathLike) -> Path:
+    """The CNN checkpoint file of a CNN run folder."""
+    return Path(cnn_dir) / CNN_CHECKPOINT_NAME

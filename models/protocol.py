@@ -20,3 +20,8 @@ def viewpoint_angle_deg(index: int) -> float:
     if not 0 <= index < NUM_VIEWPOINTS:
         raise ValueError(f"viewpoint index must lie in [0, {NUM_VIEWPOINTS}), got {index}")
     return VIEWPOINT_SPACING_DEG * index
+
+
+CONDITIONS = {"clean": 0.0, "perturbed": 1.0}
+"""Evaluation condition -> share of episodes with perturbed looks (the GUIDE's occlusion and
+jitter on every look of such an episode)."""

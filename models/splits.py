@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from models.look_table import PARTITIONS
-
+PARTITIONS = ("train", "val", "test", "dropped")
+"""Partition codes stored per frame (index into this tuple)."""
 SECTOR_COUNT = 16
 SECTOR_WIDTH_DEG = 360.0 / SECTOR_COUNT
 GUARD_DEG = 2.0

@@ -21,12 +21,14 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from models import augment
-from models.atomic_file import write_atomic
+from models.io import write_atomic
+from models.paths import CNN_REPORT_NAME, cnn_checkpoint
 from models.calibration import expected_calibration_error, fit_temperature, nll, softmax
 from models.cnn import CNNConfig, SonarCNN, config_dict, save_checkpoint
 from models.preprocess import INPUT_SIZE, preprocess
 from models.splits import DROPPED, SPLITS, TEST, TRAIN, VAL, crossfit_fold, random_frame_partition, sector_partition
 from models.turntable import Task, TurntableDataset, read_gray
+from models.threads import set_torch_threads
 
 EVAL_SEED = 12345
 """Seed of the fixed perturbation and re-crop draws used in the report (not tuned)."""
@@ -242,7 +244,7 @@ def _evaluation_views(frames: FrameSet, idx: np.ndarray, kind: str) -> list[np.n
 def train_cnn(config: CNNTrainConfig, data_dir: Path, out_dir: Path) -> dict:
     """Train, calibrate and evaluate; write ``out_dir/cnn.pt`` and ``out_dir/cnn_report.json``."""
     started = time.perf_counter()
-    torch.set_num_threads(config.threads)
+    set_torch_threads(config.threads)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     dataset = TurntableDataset.open(data_dir, Task(config.grouping, config.crop))
@@ -339,7 +341,7 @@ def train_cnn(config: CNNTrainConfig, data_dir: Path, out_dir: Path) -> dict:
         "data_manifest_hash": manifest_hash,
         "train_seconds": round(time.perf_counter() - started, 1),
     }
-    save_checkpoint(out_dir / "cnn.pt", {
+    save_checkpoint(cnn_checkpoint(out_dir), {
         "cnn_config": config_dict(final.model.config),
         "state_dict": final.model.state_dict(),
         "crossfit_state_dicts": crossfit_states,
@@ -351,5 +353,5 @@ def train_cnn(config: CNNTrainConfig, data_dir: Path, out_dir: Path) -> dict:
         "data_manifest_hash": manifest_hash,
         "train_config": asdict(config),
     })
-    write_atomic(out_dir / "cnn_report.json", json.dumps(report, indent=2).encode())
+    write_atomic(out_dir / CNN_REPORT_NAME, json.dumps(report, indent=2).encode())
     return report

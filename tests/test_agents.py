@@ -6,11 +6,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from agents.env import NUM_VIEWPOINTS, STOP_ACTION, ActiveFLSEnv, DecisionState, RewardWeights
-from agents.policies import (AGENT_FACTORIES, AgentContext, GreedyEIGAgent, RandomAgent, SweepAgent,
-                             expected_accuracy_gain, make_agent, variant_names)
-from agents.ppo import LOG_FLOOR, PPOAgent, TrainConfig, latest_checkpoint, log_belief_features, train_policy
-from models.look_table import synthetic_look_table
+from models.protocol import NUM_VIEWPOINTS, STOP_ACTION
+from agents.env import ActiveFLSEnv, DecisionState, RewardWeights
+from agents.policies.registry import AGENT_FACTORIES, make_agent, variant_names
+from agents.policies.base import AgentContext
+from agents.policies.heuristics import GreedyEIGAgent, RandomAgent, SweepAgent, expected_accuracy_gain
+from agents.policies.ppo import LOG_FLOOR, PPOAgent, log_belief_features
+from agents.training.config import TrainConfig
+from agents.training.ppo import latest_checkpoint, train_policy
+from tests.fixtures import synthetic_look_table
 
 
 @pytest.fixture(scope="module")
@@ -23,7 +27,7 @@ def state(belief, viewpoint=0, visited=(0,)):
     mask[list(visited)] = True
     belief = np.asarray(belief, dtype=float)
     return DecisionState(observation=np.zeros(4), action_mask=np.append(~mask, True), belief=belief,
-                         posterior=belief, viewpoint=viewpoint, visited=mask, observations=int(mask.sum()))
+                         posterior=belief, viewpoint=viewpoint, visited=mask, looks_taken=int(mask.sum()))
 
 
 def play(env, agent, seed):
@@ -83,7 +87,7 @@ def test_greedy_stop_is_a_one_step_lookahead_on_the_reward():
     two = lambda b, visited=(0,): DecisionState(  # noqa: E731
         observation=np.zeros(2), action_mask=np.append(~np.isin(np.arange(8), visited), True),
         belief=np.asarray(b), posterior=np.asarray(b), viewpoint=0, visited=np.isin(np.arange(8), visited),
-        observations=len(visited))
+        looks_taken=len(visited))
     assert agent.act(two(belief)) == 1
     # a look that cannot flip the argmax (b = 0.7: after z = 1, 0.28 > 0.18) is worth information only
     assert expected_accuracy_gain(np.array([0.7, 0.3]), confusion) == pytest.approx(0.0)

@@ -6,10 +6,11 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-from agents.env import (ENV_ID, NUM_VIEWPOINTS, STOP_ACTION, ActiveFLSEnv, EpisodeSpec, RewardWeights,
-                        arc_length_m, aspect_features)
+from agents.env import ActiveFLSEnv, ENV_ID, EpisodeSpec, RewardWeights, arc_length_m, aspect_features
+from models.protocol import NUM_VIEWPOINTS, STOP_ACTION
 from models.belief import entropy, uniform_belief, update_belief
-from models.look_table import PARTITIONS, synthetic_look_table
+from models.splits import PARTITIONS
+from tests.fixtures import synthetic_look_table
 
 VARIANTS = [dict(), dict(observation_mode="model_free"), dict(orientation_features=False),
             dict(perturbed_probability=1.0, partition="test")]

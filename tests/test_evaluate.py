@@ -12,10 +12,13 @@ import pytest
 
 from agents.commands import evaluate as evaluate_command
 from agents.env import ActiveFLSEnv
-from agents.evaluation import DEFAULT_AGENTS, EvaluateConfig, draw_episodes, evaluate, run_episode
-from agents.policies import AgentContext, make_agent
-from agents.ppo import TrainConfig, train_policy
-from models.look_table import synthetic_look_table
+from agents.episode import play_episode
+from agents.evaluation.evaluate import DEFAULT_AGENTS, EvaluateConfig, draw_episodes, evaluate
+from agents.policies.base import AgentContext
+from agents.policies.registry import make_agent
+from agents.training.config import TrainConfig
+from agents.training.ppo import train_policy
+from tests.fixtures import synthetic_look_table
 
 METRIC_KEYS = {"final_accuracy", "accuracy_by_observations", "steps_to_90", "mean_observations",
                "mean_path_length_m", "decision_ms_median", "step_ms_median", "episode_ms_median",
@@ -91,9 +94,9 @@ def test_same_episodes_for_every_agent(setup):
     for name in ("sweep", "proposed"):
         agent = make_agent(name, AgentContext(table=table, policy_dir=policies.get(name)))
         env = ActiveFLSEnv(table, partition="test", **agent.env_options)
-        logs = [run_episode(env, agent, spec, seed)[0] for seed, spec in enumerate(specs)]
+        logs = [play_episode(env, agent, spec, seed).log() for seed, spec in enumerate(specs)]
         assert [log.viewpoints[0] for log in logs] == [s.start_viewpoint for s in specs]
-        again = [run_episode(env, agent, spec, seed)[0] for seed, spec in enumerate(specs)]
+        again = [play_episode(env, agent, spec, seed).log() for seed, spec in enumerate(specs)]
         assert [log.predictions for log in logs] == [log.predictions for log in again]
 
 

@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 
 from models.calibration import calibration_error
-from agents.metrics import (EpisodeLog, accuracy_by_observations, steps_to_threshold,
-                            summarize, wilson_interval)
+from agents.evaluation.metrics import EpisodeLog, accuracy_by_observations, steps_to_threshold, summarize, wilson_interval
 
 
 def log(label, predictions, confidence=0.9, path=0.0, decisions=(0.01,)):

@@ -6,11 +6,13 @@ import time
 import numpy as np
 import pytest
 
-from agents.env import NUM_VIEWPOINTS, STOP_ACTION, DecisionState, RewardWeights, arc_length_m
-from agents.evaluation import EvaluateConfig, evaluate
-from agents.policies import AgentContext, make_agent
-from agents.pomcp import POMCPAgent, POMCPPlanner, PlanningBudget
-from models.look_table import synthetic_look_table
+from models.protocol import NUM_VIEWPOINTS, STOP_ACTION
+from agents.env import DecisionState, RewardWeights, arc_length_m
+from agents.evaluation.evaluate import EvaluateConfig, evaluate
+from agents.policies.base import AgentContext
+from agents.policies.registry import make_agent
+from agents.policies.pomcp import POMCPAgent, POMCPPlanner, PlanningBudget
+from tests.fixtures import synthetic_look_table
 
 PERFECT = np.eye(2)
 
@@ -103,7 +105,7 @@ def test_budget_parsing_and_registry():
     assert make_agent("pomcp", AgentContext(table=table)).planner.budget == PlanningBudget()
     state = DecisionState(observation=np.zeros(4), action_mask=np.append(~visited_mask(3), True),
                           belief=np.full(4, 0.25), posterior=np.full(4, 0.25), viewpoint=3,
-                          visited=visited_mask(3), observations=1)
+                          visited=visited_mask(3), looks_taken=1)
     agent.reset(np.random.default_rng(0))
     assert state.action_mask[agent.act(state)]
 

@@ -48,8 +48,9 @@ def test_end_to_end_on_real_data(real_data_dir, tmp_path):
     """Tiny budgets, real frames: CNN (cross-fitted) -> look table -> PPO -> evaluation report."""
     import json
 
-    from agents.evaluation import EvaluateConfig, evaluate
-    from agents.ppo import TrainConfig, train_policy
+    from agents.evaluation.evaluate import EvaluateConfig, evaluate
+    from agents.training.config import TrainConfig
+    from agents.training.ppo import train_policy
     from models.look_table_builder import load_or_build_look_table
     from models.train_cnn import CNNTrainConfig, train_cnn
 

@@ -13,12 +13,17 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from agents import recording
+from agents.episode import play_episode
+from agents.recording import files as recording_files
+from agents.recording.files import RecordingWriteError, record_episode, record_evaluation_episodes, write_recording
+from agents.recording.images import SonarImages
+from agents.recording.log import EpisodeMetadata
+from agents.recording.world import sonar_fov_lines
 from agents.commands import episode as episode_command
 from agents.env import ActiveFLSEnv
-from agents.evaluation import run_episode
-from agents.policies import AgentContext, make_agent
-from models.look_table import synthetic_look_table
+from agents.policies.base import AgentContext
+from agents.policies.registry import make_agent
+from tests.fixtures import synthetic_look_table
 from sonar_render import ARIS_EXPLORER_3000
 
 RERUN_CLI = Path(sys.executable).with_name("rerun")
@@ -29,11 +34,11 @@ OBJECTS = ("can", "large-tire", "valve", "drink-carton")
 class TinyImages:
     """A few-pixel polar image, fan image, label image and CNN input per look."""
 
-    def images(self, sequence_index: int, frame: int, draw: int) -> recording.SonarImages:
+    def images(self, sequence_index: int, frame: int, draw: int) -> SonarImages:
         polar = np.full((12, 8), frame % 256, dtype=np.uint8)
         labels = np.zeros((12, 8), dtype=np.uint8)
         labels[4:8, 2:6] = 3
-        return recording.SonarImages(polar=polar, fan=np.zeros((10, 14), dtype=np.uint8), polar_labels=labels,
+        return SonarImages(polar=polar, fan=np.zeros((10, 14), dtype=np.uint8), polar_labels=labels,
                                      fan_labels=np.ones((10, 14), dtype=np.uint8),
                                      cnn_input=np.zeros((8, 8), dtype=np.float32))
 
@@ -69,8 +74,8 @@ def _rows_by_entity(path: Path) -> tuple[dict[str, int], dict[str, int], set[str
 def test_recorded_episode_verifies_and_reads_back(table, tmp_path):
     env, agent, spec = _episode(table)
     path = tmp_path / "episode.rrd"
-    metadata = recording.EpisodeMetadata(agent="sweep", seed=3, checkpoint="none", table_key=table.key)
-    record = recording.record_episode(path, env, agent, spec, 3, metadata, ARIS_EXPLORER_3000, TinyImages())
+    metadata = EpisodeMetadata(agent="sweep", seed=3, checkpoint="none", table_key=table.key)
+    record = record_episode(path, env, agent, spec, 3, metadata, ARIS_EXPLORER_3000, TinyImages())
     looks = len(record.looks)
     assert looks >= 2
 
@@ -92,20 +97,19 @@ def test_recorded_episode_verifies_and_reads_back(table, tmp_path):
     assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
 
 
-def test_record_matches_evaluation_replay(table):
+def test_record_pays_each_reward_at_its_look(table):
     env, agent, spec = _episode(table, agent_name="greedy_eig", seed=5)
-    record = recording.play_episode(env, agent, spec, 5)
-    log, _ = run_episode(env, agent, spec, 5)
-    assert tuple(look.viewpoint for look in record.looks) == log.viewpoints
-    assert tuple(look.prediction for look in record.looks) == log.predictions
-    assert record.correct == log.correct
-    assert record.path_length_m == pytest.approx(log.path_length_m)
+    record = play_episode(env, agent, spec, 5)
+    log = record.log()
+    assert log.viewpoints[0] == spec.start_viewpoint and log.predictions[-1] == record.prediction
+    assert record.correct == (record.prediction == record.label) == log.correct
+    assert record.path_length_m == pytest.approx(sum(look.distance_m for look in record.looks))
     assert record.looks[-1].reward_parts["reward_class"] in (1.0, -1.0)
     assert sum(look.reward_parts["reward_class"] for look in record.looks[:-1]) == 0.0
 
 
 def test_fov_follows_sonar_config():
-    lines = recording.sonar_fov_lines(ARIS_EXPLORER_3000)
+    lines = sonar_fov_lines(ARIS_EXPLORER_3000)
     points = np.concatenate(lines)
     ranges = np.linalg.norm(points, axis=1)
     assert ranges.min() == pytest.approx(ARIS_EXPLORER_3000.range_min_m)
@@ -116,34 +120,34 @@ def test_fov_follows_sonar_config():
 
 def test_unwritable_path_gives_clear_error_and_no_file(table, tmp_path):
     env, agent, spec = _episode(table)
-    record = recording.play_episode(env, agent, spec, 3)
+    record = play_episode(env, agent, spec, 3)
     blocker = tmp_path / "not-a-folder"
     blocker.write_text("a file where a folder should be")
     target = blocker / "episode.rrd"
-    with pytest.raises(recording.RecordingWriteError, match=re.escape(str(target))):
-        recording.write_recording(target, record, table, recording.EpisodeMetadata(agent="sweep", seed=3))
+    with pytest.raises(RecordingWriteError, match=re.escape(str(target))):
+        write_recording(target, record, table, EpisodeMetadata(agent="sweep", seed=3))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["not-a-folder"]
 
 
 def test_failure_while_logging_leaves_no_partial_file(table, tmp_path, monkeypatch):
     env, agent, spec = _episode(table)
-    record = recording.play_episode(env, agent, spec, 3)
+    record = play_episode(env, agent, spec, 3)
 
     def broken(*args, **kwargs):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(recording, "log_episode", broken)
+    monkeypatch.setattr(recording_files, "log_episode", broken)
     target = tmp_path / "episode.rrd"
-    with pytest.raises(recording.RecordingWriteError, match="No space left"):
-        recording.write_recording(target, record, table, recording.EpisodeMetadata(agent="sweep", seed=3))
+    with pytest.raises(RecordingWriteError, match="No space left"):
+        write_recording(target, record, table, EpisodeMetadata(agent="sweep", seed=3))
     assert list(tmp_path.iterdir()) == []
 
 
 def test_evaluation_episodes_are_named_findably(table, tmp_path):
     env, agent, spec = _episode(table)
     specs = [spec, replace(spec, sequence_index=0)]
-    paths = recording.record_evaluation_episodes(tmp_path / "rrd", "clean", env, agent, specs, [3, 4],
-                                                 recording.EpisodeMetadata(agent="sweep", seed=0),
+    paths = record_evaluation_episodes(tmp_path / "rrd", "clean", env, agent, specs, [3, 4],
+                                                 EpisodeMetadata(agent="sweep", seed=0),
                                                  ARIS_EXPLORER_3000)
     names = [p.name for p in paths]
     assert all(re.fullmatch(r"clean_sweep_ep000[01]_class-[0-9]_(correct|wrong)\.rrd", n) for n in names), names
@@ -163,7 +167,7 @@ def test_episode_command_accepts_only_known_sources():
 
 
 def test_evaluate_records_k_episodes_per_agent_and_condition(table, tmp_path):
-    from agents.evaluation import EvaluateConfig, evaluate
+    from agents.evaluation.evaluate import EvaluateConfig, evaluate
 
     config = EvaluateConfig(agents=("sweep", "random"), out_dir=tmp_path / "report", episodes=4,
                             live_timing_episodes=0, warmup_episodes=0, trajectory_agent="sweep",

@@ -7,7 +7,7 @@ import json
 import numpy as np
 
 from agents.cli import main
-from agents.sim2real import k_shot_indices
+from agents.experiments.sim2real import k_shot_indices
 from models.splits import TRAIN, crossfit_fold, sector_partition
 from models.train_cnn import FrameSet
 

@@ -8,11 +8,12 @@ from gymnasium.utils.env_checker import check_env as gymnasium_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from agents.env import ActiveFLSEnv
-from agents.evaluation import EvaluateConfig, evaluate
-from agents.policies import AGENT_FACTORIES
-from agents.ppo import TrainConfig, train_policy
-from agents.sim_looks import sim_look_table
-from agents.synthetic import SyntheticConfig
+from agents.evaluation.evaluate import EvaluateConfig, evaluate
+from agents.policies.registry import AGENT_FACTORIES
+from agents.training.config import TrainConfig
+from agents.training.ppo import train_policy
+from agents.simdata.look_tables import sim_look_table
+from agents.simdata.synthetic import SyntheticConfig
 from models.cnn import CNNConfig, SonarCNN, config_dict, save_checkpoint
 from sim.scene import SonarScene, TargetLayout
 from sim.view_source import CropSpec, SimTarget, SimViewSource

@@ -7,9 +7,9 @@ import os
 
 import pytest
 
-from models import atomic_file
+from models import io as model_io
 from agents.cli import main
-from agents.synthetic import MANIFEST_NAME, Randomisation, SyntheticConfig, generate, read_manifest
+from agents.simdata.synthetic import MANIFEST_NAME, Randomisation, SyntheticConfig, generate, read_manifest
 from models.turntable import Task, TurntableDataset
 
 TINY = SyntheticConfig(per_object=2, frames=6, objects=("can", "wrench"), seed=3)
@@ -44,10 +44,10 @@ def test_interrupted_run_resumes_and_leaves_no_partial_file(tmp_path, monkeypatc
             raise KeyboardInterrupt("simulated interruption")
         real_replace(src, dst)
 
-    monkeypatch.setattr(atomic_file.os, "replace", failing_replace)
+    monkeypatch.setattr(model_io.os, "replace", failing_replace)
     with pytest.raises(KeyboardInterrupt):
         generate(TINY, interrupted, progress=False)
-    monkeypatch.setattr(atomic_file.os, "replace", real_replace)
+    monkeypatch.setattr(model_io.os, "replace", real_replace)
     assert len(_pngs(interrupted)) == 5
     assert not [p for p in interrupted.rglob("*") if p.name.endswith(".tmp")]
     assert not read_manifest(interrupted)["complete"]

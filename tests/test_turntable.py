@@ -1,4 +1,3 @@
-import numpy as np
 import pytest
 
 from models.turntable import DatasetError, Task, TurntableDataset, label_of, read_gray, scan_sequences, OBJECTS, GROUPINGS

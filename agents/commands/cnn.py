@@ -8,7 +8,8 @@ import sys
 from dataclasses import fields
 from pathlib import Path
 
-from agents.commands.common import DEFAULT_CNN_DIR, add_data_dir
+from models.paths import CNN_REPORT_NAME, DEFAULT_CNN_DIR, cnn_checkpoint
+from agents.commands.common import add_data_dir
 from models.paths import resolve_data_dir
 from models.perception import Perception
 from models.splits import SPLITS
@@ -39,7 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     classify = subparsers.add_parser("classify", help="print one JSON line of class posteriors per image")
     classify.add_argument("images", nargs="+", type=Path, metavar="IMAGE")
-    classify.add_argument("--checkpoint", type=Path, default=DEFAULT_CNN_DIR / "cnn.pt")
+    classify.add_argument("--checkpoint", type=Path, default=cnn_checkpoint(DEFAULT_CNN_DIR))
     classify.set_defaults(func=run_classify)
 
 
@@ -49,7 +50,7 @@ def run_train(args: argparse.Namespace) -> int:
     report = train_cnn(config, resolve_data_dir(args.data_dir), args.out)
     for key in REPORT_KEYS:
         print(f"{key:<30}{report[key]:.4f}" if isinstance(report[key], float) else f"{key:<30}{report[key]}")
-    print(f"wrote {args.out / 'cnn.pt'} and {args.out / 'cnn_report.json'}")
+    print(f"wrote {cnn_checkpoint(args.out)} and {args.out / CNN_REPORT_NAME}")
     return 0
 
 

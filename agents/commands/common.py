@@ -30,7 +30,7 @@ def source_table(args: argparse.Namespace):
     turntable (the command then loads its CNN's cached real table)."""
     if args.source == "real":
         return None
-    from agents.sim_looks import sim_look_table  # local: only sim episodes need MuJoCo
+    from agents.simdata.look_tables import sim_look_table  # local: only sim episodes need MuJoCo
 
     return sim_look_table(args.cnn)
 

@@ -15,10 +15,11 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from agents.commands.common import add_data_dir
-from agents.evaluation import EvaluateConfig, evaluate
-from agents.ppo import TrainConfig, train_policy
+from agents.evaluation.evaluate import EvaluateConfig, evaluate
+from agents.training.config import TrainConfig
+from agents.training.ppo import train_policy
 from models.look_table_builder import load_or_build_look_table
-from models.paths import RUNS_DIR, resolve_data_dir
+from models.paths import CNN_REPORT_NAME, DEMO_DIR, RUNS_DIR, cnn_checkpoint, resolve_data_dir
 from models.train_cnn import CNNTrainConfig, train_cnn
 from models.turntable import Task, TurntableDataset
 
@@ -70,8 +71,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _cnn_is_current(cnn_dir: Path, config: CNNTrainConfig, data_dir: Path) -> bool:
     """A finished CNN run with this config on this data (same manifest hash)."""
-    report_path = cnn_dir / "cnn_report.json"
-    if not (cnn_dir / "cnn.pt").is_file() or not report_path.is_file():
+    report_path = cnn_dir / CNN_REPORT_NAME
+    if not cnn_checkpoint(cnn_dir).is_file() or not report_path.is_file():
         return False
     report = json.loads(report_path.read_text())
     manifest = TurntableDataset.open(data_dir, Task(config.grouping, config.crop)).manifest_hash()
@@ -85,7 +86,7 @@ def _stage(title: str) -> float:
 
 def run(args: argparse.Namespace) -> int:
     preset = PRESETS[args.preset]
-    out = args.out or (RUNS_DIR / "demo" if args.preset == "quick" else RUNS_DIR / args.preset)
+    out = args.out or (DEMO_DIR if args.preset == "quick" else RUNS_DIR / args.preset)
     data_dir = resolve_data_dir(args.data_dir)
     cnn_dir = out / "cnn"
     started = time.perf_counter()
@@ -94,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     cnn_config = CNNTrainConfig(max_epochs=preset.cnn_max_epochs, seed=args.seed)
     if _cnn_is_current(cnn_dir, cnn_config, data_dir):
         print(f"reusing {cnn_dir / 'cnn.pt'}")
-        report = json.loads((cnn_dir / "cnn_report.json").read_text())
+        report = json.loads((cnn_dir / CNN_REPORT_NAME).read_text())
     else:
         report = train_cnn(cnn_config, data_dir, cnn_dir)
     print(f"single look, test sectors: clean {report['test_accuracy']:.3f}, perturbed "
@@ -127,6 +128,6 @@ def run(args: argparse.Namespace) -> int:
     print((out / "report.md").read_text())
     print(f"outputs in {out}: report.json, report.md, accuracy_vs_looks.png, accuracy_vs_looks_pareto.png, "
           f"trajectories.png, timing.png; "
-          f"CNN report {cnn_dir / 'cnn_report.json'}; policies under {out / 'ppo'}")
+          f"CNN report {cnn_dir / CNN_REPORT_NAME}; policies under {out / 'ppo'}")
     print(f"demo finished in {(time.perf_counter() - started) / 60:.1f} min")
     return 0

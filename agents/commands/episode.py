@@ -14,8 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from agents.commands.common import add_cnn_dir, add_data_dir, add_source, source_table
-from agents.env import DEFAULT_RADIUS_M, ActiveFLSEnv
-from agents.ppo import DEFAULT_POLICY_ROOT
+from models.protocol import VIEWPOINT_RADIUS_M
+from agents.env import ActiveFLSEnv
+from models.paths import DEFAULT_POLICY_ROOT, cnn_checkpoint
+from models.threads import set_torch_threads
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("episode", help="play (and optionally record) one test episode",
@@ -29,20 +31,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_cnn_dir(parser)
     add_data_dir(parser)
     parser.add_argument("--perturbed", action="store_true", help="the perturbed condition (occlusion + jitter)")
-    parser.add_argument("--radius-m", type=float, default=DEFAULT_RADIUS_M, help="radius of the viewpoint circle")
+    parser.add_argument("--radius-m", type=float, default=VIEWPOINT_RADIUS_M, help="radius of the viewpoint circle")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
-    from agents.policies import POLICY_AGENTS, AgentContext, make_agent
-    from agents.recording import (EpisodeMetadata, RecordingWriteError, TurntableImages, check_writable_dir,
-                                  play_episode, record_episode)
+    from agents.policies.registry import POLICY_AGENTS, make_agent
+    from agents.policies.base import AgentContext
+    from agents.episode import play_episode
+    from agents.recording.files import RecordingWriteError, check_writable_dir, record_episode
+    from agents.recording.images import TurntableImages
+    from agents.recording.log import EpisodeMetadata
     from models.look_table_builder import load_or_build_look_table
     from sonar_render import ARIS_EXPLORER_3000
 
-    torch.set_num_threads(1)
+    set_torch_threads(1)
     try:
         if args.rerun is not None:
             check_writable_dir(Path(args.rerun).parent)
@@ -58,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
             record = play_episode(env, agent, spec, args.seed)
         else:
             metadata = EpisodeMetadata(agent=args.agent, seed=args.seed, source=args.source, condition=condition,
-                                       checkpoint=str(Path(args.cnn) / "cnn.pt"),
+                                       checkpoint=str(cnn_checkpoint(args.cnn)),
                                        policy_dir=None if policy_dir is None else str(policy_dir), table_key=table.key)
             record = record_episode(args.rerun, env, agent, spec, args.seed, metadata, ARIS_EXPLORER_3000,
                                     TurntableImages(table))

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from agents.commands.common import add_cnn_dir, add_data_dir, add_source, source_table
-from agents.evaluation import CONDITIONS, EvaluateConfig, evaluate
+from agents.evaluation.evaluate import CONDITIONS, EvaluateConfig, evaluate
 
 
 def _policy(value: str) -> tuple[str, Path]:

@@ -8,8 +8,9 @@ import dataclasses
 import json
 from pathlib import Path
 
-from agents.commands.common import DEFAULT_CNN_DIR, add_data_dir
-from agents.sim2real import QUICK, SHOTS, Sim2RealConfig, Sim2RealExperiment
+from models.paths import DEFAULT_CNN_DIR
+from agents.commands.common import add_data_dir
+from agents.experiments.sim2real import QUICK, SHOTS, Sim2RealConfig, Sim2RealExperiment
 from models.paths import resolve_data_dir
 
 EXPERIMENTS = ("sim2real",)

@@ -25,7 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from models.atomic_file import write_atomic
+from models.io import write_atomic
 from sim.catalogue import CATALOGUE, DEBRIS_NAMES, POSES, STANDING
 from models.protocol import NUM_VIEWPOINTS, viewpoint_angle_deg
 from sim.scene import SceneLabel, SonarFrame, SonarScene

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from agents.synthetic import SyntheticConfig, generate
+from agents.simdata.synthetic import SyntheticConfig, generate
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -7,10 +7,11 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
 
 from agents.commands.common import add_cnn_dir, add_data_dir, add_source, source_table
-from agents.ppo import DEFAULT_POLICY_ROOT, PPO_AGENTS, TrainConfig, make_env, measure_env_steps_per_s, train_policy
+from models.paths import DEFAULT_POLICY_ROOT, POLICY_CONFIG_NAME
+from agents.training.config import PPO_AGENTS, TrainConfig
+from agents.training.ppo import make_env, measure_env_steps_per_s, train_policy
 from models.paths import RUNS_DIR
 
 
@@ -43,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
         perturbed_probability=0.5 if args.perturbed else 0.0, orientation_features=not args.no_orientation,
         info_reward=not args.no_info_reward, n_envs=args.n_envs, checkpoint_every=args.checkpoint_every)
     out_dir = train_policy(config, table=source_table(args))
-    summary = json.loads((out_dir / "config.json").read_text())
+    summary = json.loads((out_dir / POLICY_CONFIG_NAME).read_text())
     ppo_speed = summary["ppo_steps_per_s"]
     print(f"policy: {out_dir / 'policy.zip'} ({summary['timesteps_done']} steps, run {summary['run_name']})")
     print(f"env alone: {summary['env_steps_per_s']:.0f} steps/s; PPO training: "
@@ -58,19 +59,13 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     add_data_dir(parser)
     parser.add_argument("--steps", type=int, default=50_000)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--synthetic", action="store_true", help="use a synthetic 17-class table (no CNN needed)")
     parser.set_defaults(func=run_bench)
 
 
 def run_bench(args: argparse.Namespace) -> int:
-    if args.synthetic:
-        from models.look_table import synthetic_look_table
+    from models.look_table_builder import load_or_build_look_table
 
-        table = synthetic_look_table(np.random.default_rng(args.seed), num_classes=17, sequences_per_class=3)
-    else:
-        from models.look_table_builder import load_or_build_look_table
-
-        table = load_or_build_look_table(args.cnn, data_dir=args.data_dir, progress=True)
+    table = load_or_build_look_table(args.cnn, data_dir=args.data_dir, progress=True)
     start = time.perf_counter()
     rate = measure_env_steps_per_s(make_env(table, TrainConfig()), args.steps, args.seed)
     print(f"env: {rate:.0f} steps/s over {args.steps} steps ({time.perf_counter() - start:.1f} s wall, "

@@ -19,7 +19,7 @@ from typing import Sequence
 
 import numpy as np
 
-from agents.env import NUM_VIEWPOINTS
+from models.protocol import NUM_VIEWPOINTS
 from models.calibration import calibration_error
 
 WILSON_Z_95 = 1.959963984540054
@@ -46,7 +46,8 @@ class EpisodeLog:
     """Wall time of the whole episode, milliseconds."""
 
     @property
-    def observations(self) -> int:
+    def looks(self) -> int:
+        """Looks taken (1..8)."""
         return len(self.predictions)
 
     @property
@@ -65,7 +66,7 @@ def accuracy_by_observations(logs: Sequence[EpisodeLog], max_looks: int = NUM_VI
     right = np.zeros(max_looks)
     for log in logs:
         for n in range(1, max_looks + 1):
-            right[n - 1] += log.predictions[min(n, log.observations) - 1] == log.label
+            right[n - 1] += log.predictions[min(n, log.looks) - 1] == log.label
     return right / len(logs)
 
 
@@ -114,7 +115,7 @@ def summarize(logs: Sequence[EpisodeLog], step_ms: Sequence[float], episode_ms: 
         "accuracy_by_observations": curve.tolist(),
         "accuracy_by_observations_ci95": [list(wilson_interval(a * n, n)) for a in curve],
         "steps_to_90": steps_to_threshold(curve),
-        "mean_observations": float(np.mean([log.observations for log in logs])),
+        "mean_observations": float(np.mean([log.looks for log in logs])),
         "mean_path_length_m": float(np.mean([log.path_length_m for log in logs])),
         "decision_ms_median": _median([d for log in logs for d in log.decision_ms]),
         "step_ms_median": _median(step_ms),

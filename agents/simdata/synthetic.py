@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from models.atomic_file import write_atomic
+from models.io import write_atomic
 from sim.catalogue import DEBRIS_NAMES, debris_spec
 from sim.scene import SonarScene, TargetLayout
 from sim.view_source import CropSpec, SimTarget, SimViewSource

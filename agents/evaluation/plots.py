@@ -17,9 +17,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from agents.env import NUM_VIEWPOINTS, VIEWPOINT_SPACING_DEG  # noqa: E402
-from agents.metrics import EpisodeLog  # noqa: E402
-from models.atomic_file import write_atomic  # noqa: E402
+from models.protocol import NUM_VIEWPOINTS, VIEWPOINT_SPACING_DEG  # noqa: E402
+from agents.evaluation.metrics import EpisodeLog  # noqa: E402
+from models.io import write_atomic  # noqa: E402
 
 
 def _save(figure: plt.Figure, path: str | os.PathLike) -> None:
@@ -137,11 +137,60 @@ def plot_trajectories(samples: Sequence[tuple[str, EpisodeLog]], class_names: Se
         circle.set_aspect("equal")
         circle.set_axis_off()
         verdict = "right" if log.correct else "wrong"
-        circle.set_title(f"{title}\n{log.observations} looks, {log.path_length_m:.1f} m, {verdict}")
+        circle.set_title(f"{title}\n{log.looks} looks, {log.path_length_m:.1f} m, {verdict}")
         image = belief.imshow(log.beliefs, aspect="auto", cmap="magma", vmin=0, vmax=1)
-        belief.set_yticks(range(log.observations), [f"look {i + 1} (v{v})" for i, v in enumerate(log.viewpoints)])
+        belief.set_yticks(range(log.looks), [f"look {i + 1} (v{v})" for i, v in enumerate(log.viewpoints)])
         belief.set_xticks(range(len(class_names)), class_names, rotation=60, ha="right", fontsize=7)
         belief.get_xticklabels()[log.label].set_color("tab:green")
         belief.set_title(f"belief after each look (true: {class_names[log.label]})")
         figure.colorbar(image, ax=belief, fraction=0.03)
+    _save(figure, path)
+
+REFERENCE_AGENTS = {"greedy_eig": "--", "proposed": ":"}
+"""Agents drawn as horizontal references in the budget plot, with their line styles."""
+
+
+def plot_budget_curve(conditions: dict[str, dict[str, dict]], agents: tuple[str, ...], path) -> None:
+    """Final accuracy, mean looks and median decision time of ``agents`` (``pomcp@BUDGET``, in
+    budget order) per condition, with the reference agents that were evaluated as flat lines."""
+    keys = (("final_accuracy", "final accuracy"), ("mean_observations", "mean looks"),
+            ("decision_ms_median", "median decision time [ms]"))
+    figure, axes = plt.subplots(1, len(keys), figsize=(16, 4))
+    labels = [name.partition("@")[2] for name in agents]
+    for condition, results in conditions.items():
+        rows = [results[name] for name in agents if name in results]
+        for axis, (key, _) in zip(axes, keys):
+            line, = axis.plot(labels[:len(rows)], [m[key] for m in rows], marker="o", label=f"pomcp, {condition}")
+            for reference, style in REFERENCE_AGENTS.items():
+                if reference in results:
+                    axis.axhline(results[reference][key], color=line.get_color(), linestyle=style, linewidth=1,
+                                 label=f"{reference}, {condition}")
+    for axis, (_, label) in zip(axes, keys):
+        axis.set_xlabel("POMCP budget per decision (simulations, or ms)")
+        axis.set_ylabel(label)
+        axis.grid(alpha=0.3)
+    axes[-1].set_yscale("log")
+    axes[0].legend(fontsize=7)
+    _save(figure, path)
+
+
+def plot_sim2real(summary: dict, path: Path) -> None:
+    """Accuracy on the real test frames against real images per object, one line per arm."""
+    arms = summary["arms"]
+    shots = list(arms["real_only"])
+    x = np.arange(len(shots))
+    figure, axis = plt.subplots(figsize=(5.5, 3.8))
+    for arm, style in (("real_only", "o-"), ("sim_pretrained", "s-")):
+        mean = np.array([arms[arm][k]["mean"] for k in shots])
+        std = np.array([arms[arm][k]["std"] for k in shots])
+        axis.errorbar(x, mean, yerr=std, fmt=style, capsize=3, label=arm)
+    sim = arms["sim_only"]
+    axis.axhspan(sim["mean"] - sim["std"], sim["mean"] + sim["std"], color="tab:green", alpha=0.2)
+    axis.axhline(sim["mean"], color="tab:green", label="sim_only (k = 0)")
+    axis.axhline(summary["chance"], color="grey", linestyle=":", label="chance")
+    axis.set_xticks(x, shots)
+    axis.set_xlabel("real training images per object (k)")
+    axis.set_ylabel("single-look accuracy, real test sectors")
+    axis.set_ylim(0, 1)
+    axis.legend(fontsize=8)
     _save(figure, path)

@@ -23,7 +23,7 @@ choose when to stop themselves, are compared with each baseline's whole accuracy
 from __future__ import annotations
 
 import json
-import time
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
@@ -31,20 +31,22 @@ from typing import Any, Protocol
 import numpy as np
 from tqdm.auto import tqdm
 
-from agents.env import DEFAULT_RADIUS_M, STOP_ACTION, ActiveFLSEnv, EpisodeSpec, RewardWeights
-from agents.metrics import EpisodeLog, summarize
-from agents.plots import plot_accuracy_curves, plot_accuracy_vs_looks, plot_timing, plot_trajectories
-from agents.ppo import DEFAULT_POLICY_ROOT
-from agents.policies import (DEFAULT_STOP_CONFIDENCE, POLICY_AGENTS, THRESHOLD_AGENTS, Agent, AgentContext,
-                             make_agent, parse_stop_confidence, variant_names)
-from agents.pomcp import PlanningBudget, plot_budget_curve
-from models.atomic_file import write_atomic
+from models.protocol import CONDITIONS, VIEWPOINT_RADIUS_M
+from agents.env import ActiveFLSEnv, EpisodeSpec, RewardWeights
+from agents.episode import EpisodeRecord, play_episode
+from agents.evaluation.metrics import EpisodeLog, summarize
+from agents.evaluation.report import DEFAULT_AGENTS, render_markdown
+from agents.evaluation.plots import (plot_accuracy_curves, plot_accuracy_vs_looks, plot_budget_curve, plot_timing,
+                                     plot_trajectories)
+from models.paths import DEFAULT_POLICY_ROOT
+from agents.policies.base import Agent, AgentContext, DEFAULT_STOP_CONFIDENCE
+from agents.policies.registry import POLICY_AGENTS, THRESHOLD_AGENTS, make_agent, parse_stop_confidence, variant_names
+from agents.policies.pomcp import PlanningBudget
+from models.io import write_atomic
 from models.look_table import LookTable, SequenceLooks
-from models.paths import RUNS_DIR
+from models.paths import DEFAULT_CNN_DIR, DEMO_DIR, cnn_checkpoint
+from models.threads import set_torch_threads
 
-DEFAULT_AGENTS = ("proposed", "model_free", "greedy_eig", "random", "sweep", "all_views")
-CONDITIONS = {"clean": 0.0, "perturbed": 1.0}
-"""Condition name -> share of perturbed episodes."""
 
 
 @dataclass(frozen=True)
@@ -53,13 +55,13 @@ class EvaluateConfig:
 
     agents: tuple[str, ...] = DEFAULT_AGENTS
     """Agents to compare (names in agents.policies.AGENT_FACTORIES or given in policy_dirs)."""
-    out_dir: Path = RUNS_DIR / "demo"
+    out_dir: Path = DEMO_DIR
     """Where report.json, report.md and the plots go."""
     episodes: int = 2000
     """Test episodes per condition (the same episodes for every agent)."""
     seed: int = 0
     """Seeds the episode draws and the agents' own randomness."""
-    cnn_dir: Path = RUNS_DIR / "demo" / "cnn"
+    cnn_dir: Path = DEFAULT_CNN_DIR
     """CNN run: its cached look table and its checkpoint for live timing."""
     data_dir: Path | None = None
     """Real dataset folder (None: models.paths resolution)."""
@@ -71,7 +73,7 @@ class EvaluateConfig:
     ``pomcp@BUDGET`` and the plot ``pomcp_budget.png`` of accuracy and decision time."""
     conditions: tuple[str, ...] = tuple(CONDITIONS)
     """Conditions to run (clean, perturbed)."""
-    radius_m: float = DEFAULT_RADIUS_M
+    radius_m: float = VIEWPOINT_RADIUS_M
     """Radius of the viewpoint circle (path lengths)."""
     reward: RewardWeights = field(default_factory=RewardWeights)
     """Reward weights (greedy EIG's costs; env rewards do not enter any metric)."""
@@ -167,51 +169,17 @@ def draw_episodes(table: LookTable, count: int, perturbed_probability: float,
     return [sampler.sample_episode(rng) for _ in range(count)]
 
 
-def run_episode(env: ActiveFLSEnv, agent: Agent, spec: EpisodeSpec, seed: int) -> tuple[EpisodeLog, list[float]]:
-    """Play one given episode; returns its log and the time of each whole look (ms)."""
-    clock = time.perf_counter
-    start = clock()
-    observation, _ = env.reset(seed=seed, options={"episode": spec})
-    agent.reset(np.random.default_rng(seed))
-    look_ms = [(clock() - start) * 1e3]
-    predictions, viewpoints = [env.prediction()], [spec.start_viewpoint]
-    beliefs = [env.declared_distribution().copy()]
-    decision_ms: list[float] = []
-    path = 0.0
-    while True:
-        state = env.decision_state(observation)
-        t0 = clock()
-        action = agent.act(state)
-        decision_ms.append((clock() - t0) * 1e3)
-        if not state.action_mask[action]:
-            raise RuntimeError(f"agent {agent.name} chose masked action {action}")
-        t0 = clock()
-        observation, _, terminated, _, info = env.step(action)
-        if action != STOP_ACTION:
-            look_ms.append((clock() - t0) * 1e3)
-            predictions.append(info["prediction"])
-            viewpoints.append(action)
-            beliefs.append(env.declared_distribution().copy())
-            path += info["distance_m"]
-        if terminated:
-            break
-    episode_ms = (clock() - start) * 1e3
-    step_ms = [look + decision for look, decision in zip(look_ms, decision_ms + [0.0])]
-    log = EpisodeLog(label=env.label, predictions=tuple(predictions), viewpoints=tuple(viewpoints),
-                     beliefs=np.asarray(beliefs), path_length_m=path, decision_ms=tuple(decision_ms),
-                     episode_ms=episode_ms)
-    return log, step_ms
-
-
 def _record_episodes(config: EvaluateConfig, condition: str, name: str, env: ActiveFLSEnv, agent: Agent,
                      table: LookTable, specs: list[EpisodeSpec], seeds: list[int]) -> None:
     """Rerun recordings of the first ``config.rerun_episodes`` episodes (replayed; timing unaffected)."""
-    from agents.recording import EpisodeMetadata, TurntableImages, record_evaluation_episodes
+    from agents.recording.files import record_evaluation_episodes
+    from agents.recording.images import TurntableImages
+    from agents.recording.log import EpisodeMetadata
     from sonar_render import ARIS_EXPLORER_3000
 
     policy_dir = config.policy_dir(name)
     metadata = EpisodeMetadata(agent=name, seed=config.seed, source=config.source, condition=condition,
-                               checkpoint=str(Path(config.cnn_dir) / "cnn.pt"), table_key=table.key,
+                               checkpoint=str(cnn_checkpoint(config.cnn_dir)), table_key=table.key,
                                policy_dir=None if policy_dir is None else str(policy_dir))
     count = config.rerun_episodes
     record_evaluation_episodes(config.rerun_dir, condition, env, agent, specs[:count], seeds[:count], metadata,
@@ -219,23 +187,72 @@ def _record_episodes(config: EvaluateConfig, condition: str, name: str, env: Act
 
 
 def _load_perception(config: EvaluateConfig) -> Perceiver | None:
-    checkpoint = Path(config.cnn_dir) / "cnn.pt"
-    try:
-        from models.perception import Perception
-    except ImportError:
-        print("evaluate: models.perception is not available; step/episode times come from the table")
-        return None
+    from models.perception import Perception
+
+    checkpoint = cnn_checkpoint(config.cnn_dir)
     if not checkpoint.is_file():
-        print(f"evaluate: no CNN checkpoint at {checkpoint}; step/episode times come from the table")
+        warnings.warn(f"no CNN checkpoint at {checkpoint}; step and episode times come from the table")
         return None
     return Perception.load(checkpoint)
 
 
 def _pick_trajectories(logs: list[EpisodeLog]) -> list[tuple[str, EpisodeLog]]:
     right = [log for log in logs if log.correct] or logs
-    confident = min(right, key=lambda log: (log.observations, -log.final_confidence))
-    ambiguous = max(logs, key=lambda log: (log.observations, -float(np.max(log.beliefs[0]))))
+    confident = min(right, key=lambda log: (log.looks, -log.final_confidence))
+    ambiguous = max(logs, key=lambda log: (log.looks, -float(np.max(log.beliefs[0]))))
     return [("confident episode", confident), ("ambiguous episode", ambiguous)]
+
+
+def _timed_runs(env: ActiveFLSEnv, agent: Agent, episodes: list[tuple[EpisodeSpec, int]], warmup: int,
+                progress: str | None = None) -> list[EpisodeRecord]:
+    """Play ``warmup`` untimed episodes, then every episode of ``episodes``."""
+    for spec, seed in episodes[:warmup]:
+        play_episode(env, agent, spec, seed)
+    if progress is not None:
+        episodes = tqdm(episodes, desc=progress, leave=False)
+    return [play_episode(env, agent, spec, seed) for spec, seed in episodes]
+
+
+def _evaluate_agent(config: EvaluateConfig, table: LookTable, agent: Agent, episodes: list[tuple[EpisodeSpec, int]],
+                    live: LiveLookSource | None, progress: str) -> tuple[list[EpisodeLog], list[float], list[float]]:
+    """Accuracy logs from the table run; step and episode times from the live run when there is one."""
+    env = ActiveFLSEnv(table, partition="test", radius_m=config.radius_m, reward=config.reward, **agent.env_options)
+    records = _timed_runs(env, agent, episodes, config.warmup_episodes, progress)
+    timed = records
+    if live is not None:
+        live_env = ActiveFLSEnv(table, partition="test", radius_m=config.radius_m, reward=config.reward,
+                                look_source=live, **agent.env_options)
+        timed = _timed_runs(live_env, agent, episodes[:config.live_timing_episodes], config.warmup_episodes)
+    step_ms = [ms for record in timed for ms in record.step_ms]
+    return [record.log() for record in records], step_ms, [record.episode_ms for record in timed]
+
+
+def _protocol(config: EvaluateConfig, table: LookTable, agents: dict[str, Agent], timing_source: str) -> dict:
+    return {
+        "split": "sector", "source": config.source, "episodes": config.episodes, "seed": config.seed,
+        "partition": "test", "table_key": table.key, "timing_source": timing_source,
+        "config": json.loads(json.dumps(asdict(config), default=str)),
+        "agents": {name: {"env_options": agent.env_options, "training": getattr(agent, "training", None),
+                          "policy_dir": None if config.policy_dir(name) is None else str(config.policy_dir(name))}
+                   for name, agent in agents.items()},
+    }
+
+
+def _write_outputs(config: EvaluateConfig, report: dict, table: LookTable,
+                   trajectory: tuple[str, list[EpisodeLog]] | None) -> None:
+    out_dir = Path(config.out_dir)
+    results = {c: v["agents"] for c, v in report["conditions"].items()}
+    write_atomic(out_dir / "report.json", json.dumps(report, indent=2).encode())
+    write_atomic(out_dir / "report.md", render_markdown(report).encode())
+    plot_accuracy_curves(results, out_dir / "accuracy_vs_looks.png")
+    plot_timing(results, out_dir / "timing.png")
+    plot_accuracy_vs_looks(results, out_dir / "accuracy_vs_looks_pareto.png")
+    if trajectory is not None:
+        name, logs = trajectory
+        plot_trajectories([(f"{name}: {t}", log) for t, log in _pick_trajectories(logs)],
+                          table.class_names, out_dir / "trajectories.png")
+    if config.pomcp_budgets:
+        plot_budget_curve(results, config.budget_agents, out_dir / "pomcp_budget.png")
 
 
 def evaluate(config: EvaluateConfig, table: LookTable | None = None,
@@ -243,11 +260,9 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
     """Run every agent on the same episodes in each condition; write and return the report.
 
     ``table`` overrides the cached look table of ``config.cnn_dir`` (tests pass a synthetic
-    one); ``perception`` overrides loading ``config.cnn_dir/cnn.pt`` for live timing.
+    one); ``perception`` overrides loading the checkpoint of ``config.cnn_dir`` for live timing.
     """
-    import torch
-
-    torch.set_num_threads(1)
+    set_torch_threads(1)
     if table is None:
         from models.look_table_builder import load_or_build_look_table
 
@@ -260,136 +275,28 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
               for name in config.all_agents}
     live = LiveLookSource(perception, table) if perception is not None else None
     if config.rerun_dir is not None:
-        from agents.recording import check_writable_dir
+        from agents.recording.files import check_writable_dir
 
         check_writable_dir(config.rerun_dir)  # fail before the run, not after it
-    timing_source = "live" if live is not None else "table"
-
-    report: dict = {
-        "protocol": {
-            "split": "sector", "source": config.source, "episodes": config.episodes, "seed": config.seed,
-            "partition": "test", "table_key": table.key, "timing_source": timing_source,
-            "config": json.loads(json.dumps(asdict(config), default=str)),
-            "agents": {name: {"env_options": agent.env_options, "training": getattr(agent, "training", None),
-                              "policy_dir": None if config.policy_dir(name) is None else str(config.policy_dir(name))}
-                       for name, agent in agents.items()},
-        },
-        "conditions": {},
-    }
-    trajectory_logs: list[EpisodeLog] = []
+    report = {"protocol": _protocol(config, table, agents, "live" if live is not None else "table"),
+              "conditions": {}}
     trajectory_agent = config.trajectory_agent if config.trajectory_agent in agents else next(iter(agents))
+    trajectory = None
     for c_index, condition in enumerate(config.conditions):
         specs = draw_episodes(table, config.episodes, CONDITIONS[condition],
                               np.random.default_rng([config.seed, c_index]))
         seeds = [int(s) for s in np.random.default_rng([config.seed, c_index, 1]).integers(2**31, size=len(specs))]
         results = {}
         for name, agent in agents.items():
-            env = ActiveFLSEnv(table, partition="test", radius_m=config.radius_m, reward=config.reward,
-                               **agent.env_options)
-            for spec, seed in zip(specs[:config.warmup_episodes], seeds):
-                run_episode(env, agent, spec, seed)
-            logs, step_ms, episode_ms = [], [], []
-            for spec, seed in tqdm(list(zip(specs, seeds)), desc=f"{condition} {name}", leave=False):
-                log, steps = run_episode(env, agent, spec, seed)
-                logs.append(log)
-                step_ms.extend(steps)
-                episode_ms.append(log.episode_ms)
-            if live is not None:
-                live_env = ActiveFLSEnv(table, partition="test", radius_m=config.radius_m, reward=config.reward,
-                                        look_source=live, **agent.env_options)
-                timed = list(zip(specs, seeds))[:config.live_timing_episodes]
-                for spec, seed in timed[:config.warmup_episodes]:
-                    run_episode(live_env, agent, spec, seed)
-                step_ms, episode_ms = [], []
-                for spec, seed in timed:
-                    log, steps = run_episode(live_env, agent, spec, seed)
-                    step_ms.extend(steps)
-                    episode_ms.append(log.episode_ms)
-            results[name] = summarize(logs, step_ms, episode_ms, timing_source)
+            logs, step_ms, episode_ms = _evaluate_agent(config, table, agent, list(zip(specs, seeds)), live,
+                                                        f"{condition} {name}")
+            results[name] = summarize(logs, step_ms, episode_ms, report["protocol"]["timing_source"])
             if config.rerun_dir is not None:
+                env = ActiveFLSEnv(table, partition="test", radius_m=config.radius_m, reward=config.reward,
+                                   **agent.env_options)
                 _record_episodes(config, condition, name, env, agent, table, specs, seeds)
             if condition == "clean" and name == trajectory_agent:
-                trajectory_logs = logs
+                trajectory = (name, logs)
         report["conditions"][condition] = {"agents": results}
-
-    out_dir = Path(config.out_dir)
-    write_atomic(out_dir / "report.json", json.dumps(report, indent=2).encode())
-    write_atomic(out_dir / "report.md", render_markdown(report).encode())
-    plot_accuracy_curves({c: v["agents"] for c, v in report["conditions"].items()}, out_dir / "accuracy_vs_looks.png")
-    plot_timing({c: v["agents"] for c, v in report["conditions"].items()}, out_dir / "timing.png")
-    plot_accuracy_vs_looks({c: v["agents"] for c, v in report["conditions"].items()},
-                           out_dir / "accuracy_vs_looks_pareto.png")
-    if trajectory_logs:
-        plot_trajectories([(f"{trajectory_agent}: {t}", log) for t, log in _pick_trajectories(trajectory_logs)],
-                          table.class_names, out_dir / "trajectories.png")
-    if config.pomcp_budgets:
-        plot_budget_curve({c: v["agents"] for c, v in report["conditions"].items()}, config.budget_agents,
-                          out_dir / "pomcp_budget.png")
+    _write_outputs(config, report, table, trajectory)
     return report
-
-
-def _fmt(value: float | None, digits: int = 3) -> str:
-    return "never" if value is None else f"{value:.{digits}f}"
-
-
-def _ablations(report: dict) -> list[str]:
-    """PPO belief-state agents whose observation or reward differs from ``proposed``'s."""
-    agents = report["protocol"]["agents"]
-    return [name for name, spec in agents.items()
-            if name not in DEFAULT_AGENTS and spec["policy_dir"] is not None]
-
-
-def render_markdown(report: dict) -> str:
-    """report.md: Table 1 (recognition), Table 2 (timing), ablations."""
-    protocol = report["protocol"]
-    conditions = report["conditions"]
-    lines = [
-        "# Active viewpoint selection: evaluation",
-        "",
-        f"Split `{protocol['split']}`, source `{protocol['source']}`, {protocol['episodes']} test episodes per "
-        f"condition (the same for every agent), seed {protocol['seed']}, look table `{protocol['table_key']}`. "
-        f"Step and episode times from: {protocol['timing_source']}.",
-        "",
-        "## Table 1: recognition",
-        "",
-        "| condition | agent | final accuracy [95% CI] | steps to 90% | mean looks | mean path [m] | ECE |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
-    ]
-    for condition, block in conditions.items():
-        for name, m in block["agents"].items():
-            lo, hi = m["final_accuracy_ci95"]
-            lines.append(f"| {condition} | {name} | {m['final_accuracy']:.3f} [{lo:.3f}, {hi:.3f}] | "
-                         f"{_fmt(m['steps_to_90'], 2)} | {m['mean_observations']:.2f} | "
-                         f"{m['mean_path_length_m']:.2f} | {m['ece_final_belief']:.3f} |")
-    lines += ["", "## Table 2: computation (medians, one thread)", "",
-              "| condition | agent | decision per step [ms] | whole look [ms] | episode [ms] |",
-              "| --- | --- | --- | --- | --- |"]
-    for condition, block in conditions.items():
-        for name, m in block["agents"].items():
-            lines.append(f"| {condition} | {name} | {_fmt(m['decision_ms_median'], 4)} | "
-                         f"{_fmt(m['step_ms_median'], 3)} | {_fmt(m['episode_ms_median'], 3)} |")
-    lines += ["", "## Accuracy after n looks", "",
-              "| condition | agent | " + " | ".join(str(n) for n in range(1, 9)) + " |",
-              "| --- | --- | " + " | ".join("---" for _ in range(8)) + " |"]
-    for condition, block in conditions.items():
-        for name, m in block["agents"].items():
-            lines.append(f"| {condition} | {name} | " + " | ".join(f"{a:.3f}" for a in m["accuracy_by_observations"]) + " |")
-    ablations = _ablations(report)
-    lines += ["", "## Ablations", ""]
-    if ablations:
-        lines += ["| condition | agent | trained as | final accuracy | mean looks | steps to 90% |",
-                  "| --- | --- | --- | --- | --- | --- |"]
-        for condition, block in conditions.items():
-            for name in ("proposed", *ablations):
-                if name in block["agents"]:
-                    m = block["agents"][name]
-                    training = protocol["agents"][name]["training"] or {}
-                    variant = ", ".join(f"{k}={training[k]}" for k in ("orientation_features", "info_reward")
-                                        if k in training)
-                    lines.append(f"| {condition} | {name} | {variant} | {m['final_accuracy']:.3f} | "
-                                 f"{m['mean_observations']:.2f} | {_fmt(m['steps_to_90'], 2)} |")
-    else:
-        lines.append("No ablation policies were given (evaluate `--policy NAME=DIR` adds one).")
-    lines += ["", "Plots: `accuracy_vs_looks.png`, `accuracy_vs_looks_pareto.png` (final accuracy against mean "
-              "looks; NAME@VALUE rows joined into one curve per NAME), `trajectories.png`, `timing.png`.", ""]
-    return "\n".join(lines)

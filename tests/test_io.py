@@ -1,6 +1,6 @@
 import pytest
 
-from models.atomic_file import atomic_path, write_atomic
+from models.io import atomic_path, write_atomic
 
 
 def test_write_atomic_replaces_whole_file(tmp_path):

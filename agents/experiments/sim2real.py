@@ -36,14 +36,17 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from agents.synthetic import SyntheticConfig, generate
-from models.atomic_file import write_atomic
+from agents.simdata.synthetic import SyntheticConfig, generate
+from agents.evaluation.plots import plot_sim2real
+from models.paths import cnn_checkpoint
+from models.io import write_atomic
 from models.calibration import fit_temperature, softmax
 from models.cnn import build_model, config_dict, load_checkpoint, save_checkpoint
 from models.preprocess import preprocess
 from models.splits import TEST, TRAIN
 from models.train_cnn import CNNTrainConfig, FrameSet, fit, load_frames, predict_logits
 from models.turntable import Task, TurntableDataset
+from models.threads import set_torch_threads
 
 ARMS = ("real_only", "sim_only", "sim_pretrained")
 SHOTS = ("5", "10", "30", "all")
@@ -246,7 +249,7 @@ class Sim2RealExperiment:
     def sim_cnn_checkpoint(self) -> Path:
         """The seed-0 sim CNN as a look-table checkpoint, calibrated on the held-out sim set."""
         cnn_dir = self.out_dir / "active" / "sim_cnn"
-        checkpoint = cnn_dir / "cnn.pt"
+        checkpoint = cnn_checkpoint(cnn_dir)
         heldout_dir = generate(self.config.heldout_synthetic, self.sim_dir(self.config.heldout_synthetic),
                                progress=self.progress)
         if checkpoint.is_file():
@@ -276,8 +279,9 @@ class Sim2RealExperiment:
 
     def active(self) -> dict:
         """Train a PPO policy on sim episodes; evaluate it and baselines on real test episodes."""
-        from agents.evaluation import EvaluateConfig, evaluate
-        from agents.ppo import TrainConfig, train_policy
+        from agents.evaluation.evaluate import EvaluateConfig, evaluate
+        from agents.training.config import TrainConfig
+        from agents.training.ppo import train_policy
         from models.look_table_builder import load_or_build_look_table
 
         cfg = self.config
@@ -296,7 +300,7 @@ class Sim2RealExperiment:
             "real_episodes_sim_cnn": load_or_build_look_table(cnn_dir, self.data_dir, cfg.perturbed_draws,
                                                               self.progress, other_data=True),
         }
-        if self.real_cnn_dir is not None and (Path(self.real_cnn_dir) / "cnn.pt").is_file():
+        if self.real_cnn_dir is not None and cnn_checkpoint(self.real_cnn_dir).is_file():
             tables["real_episodes_real_cnn"] = load_or_build_look_table(
                 Path(self.real_cnn_dir), self.data_dir, cfg.perturbed_draws, self.progress)
         results = {}
@@ -316,7 +320,7 @@ class Sim2RealExperiment:
 
     def run(self) -> dict:
         cfg = self.config
-        torch.set_num_threads(cfg.cnn.threads)
+        set_torch_threads(cfg.cnn.threads)
         jobs = [("sim_only", None, s) for s in range(cfg.seeds)]
         jobs += [(arm, k, s) for s in range(cfg.seeds) for k in cfg.shots for arm in ("real_only", "sim_pretrained")]
         results = [self.run_arm(arm, k, s) for arm, k, s in tqdm(jobs, desc="sim2real arms", disable=not self.progress)]
@@ -339,36 +343,3 @@ class Sim2RealExperiment:
 
 def _mean_std(values: list[float]) -> dict:
     return {"mean": float(np.mean(values)), "std": float(np.std(values)), "seeds": len(values)}
-
-
-def plot_sim2real(summary: dict, path: Path) -> None:
-    """Accuracy on the real test frames against real images per object, one line per arm."""
-    import io
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    arms = summary["arms"]
-    shots = list(arms["real_only"])
-    x = np.arange(len(shots))
-    figure, axis = plt.subplots(figsize=(5.5, 3.8))
-    for arm, style in (("real_only", "o-"), ("sim_pretrained", "s-")):
-        mean = np.array([arms[arm][k]["mean"] for k in shots])
-        std = np.array([arms[arm][k]["std"] for k in shots])
-        axis.errorbar(x, mean, yerr=std, fmt=style, capsize=3, label=arm)
-    sim = arms["sim_only"]
-    axis.axhspan(sim["mean"] - sim["std"], sim["mean"] + sim["std"], color="tab:green", alpha=0.2)
-    axis.axhline(sim["mean"], color="tab:green", label="sim_only (k = 0)")
-    axis.axhline(summary["chance"], color="grey", linestyle=":", label="chance")
-    axis.set_xticks(x, shots)
-    axis.set_xlabel("real training images per object (k)")
-    axis.set_ylabel("single-look accuracy, real test sectors")
-    axis.set_ylim(0, 1)
-    axis.legend(fontsize=8)
-    figure.tight_layout()
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=110)
-    plt.close(figure)
-    write_atomic(path, buffer.getvalue())

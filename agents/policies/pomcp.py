@@ -75,8 +75,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents.env import NUM_VIEWPOINTS, STOP_ACTION, DecisionState, RewardWeights, arc_length_m
-from agents.policies import DEFAULT_STOP_CONFIDENCE, AgentContext, _nearest_unvisited
+from models.protocol import NUM_VIEWPOINTS, STOP_ACTION
+from agents.env import DecisionState, RewardWeights, arc_length_m
+from agents.policies.base import AgentContext, DEFAULT_STOP_CONFIDENCE, nearest_unvisited
 from models.belief import TINY
 
 NUM_ACTIONS = NUM_VIEWPOINTS + 1
@@ -180,7 +181,7 @@ class POMCPPlanner:
     def _by_distance(viewpoint: int, visited: np.ndarray) -> tuple[int, ...]:
         """Unvisited viewpoints, nearest to ``viewpoint`` first (the rollout's tie rule)."""
         visited, order = visited.copy(), []
-        while (nearest := _nearest_unvisited(viewpoint, visited)) != STOP_ACTION:
+        while (nearest := nearest_unvisited(viewpoint, visited)) != STOP_ACTION:
             order.append(nearest)
             visited[nearest] = True
         return tuple(order)
@@ -354,39 +355,3 @@ def make_pomcp_agent(context: AgentContext) -> POMCPAgent:
     planner = POMCPPlanner(context.table.confusion, context.radius_m, context.reward, budget,
                            rollout_confidence=context.stop_confidence)
     return POMCPAgent(planner)
-
-
-REFERENCE_AGENTS = {"greedy_eig": "--", "proposed": ":"}
-"""Agents drawn as horizontal references in the budget plot, with their line styles."""
-
-
-def plot_budget_curve(conditions: dict[str, dict[str, dict]], agents: tuple[str, ...], path) -> None:
-    """Final accuracy, mean looks and median decision time of ``agents`` (``pomcp@BUDGET``, in
-    budget order) per condition, with the reference agents that were evaluated as flat lines."""
-    import io
-
-    from agents.plots import plt  # local: plotting is not needed to plan
-    from models.atomic_file import write_atomic
-
-    keys = (("final_accuracy", "final accuracy"), ("mean_observations", "mean looks"),
-            ("decision_ms_median", "median decision time [ms]"))
-    figure, axes = plt.subplots(1, len(keys), figsize=(16, 4))
-    labels = [name.partition("@")[2] for name in agents]
-    for condition, results in conditions.items():
-        rows = [results[name] for name in agents if name in results]
-        for axis, (key, _) in zip(axes, keys):
-            line, = axis.plot(labels[:len(rows)], [m[key] for m in rows], marker="o", label=f"pomcp, {condition}")
-            for reference, style in REFERENCE_AGENTS.items():
-                if reference in results:
-                    axis.axhline(results[reference][key], color=line.get_color(), linestyle=style, linewidth=1,
-                                 label=f"{reference}, {condition}")
-    for axis, (_, label) in zip(axes, keys):
-        axis.set_xlabel("POMCP budget per decision (simulations, or ms)")
-        axis.set_ylabel(label)
-        axis.grid(alpha=0.3)
-    axes[-1].set_yscale("log")
-    axes[0].legend(fontsize=7)
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=120, bbox_inches="tight")
-    plt.close(figure)
-    write_atomic(path, buffer.getvalue())

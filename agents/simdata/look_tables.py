@@ -13,12 +13,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from agents.synthetic import SyntheticConfig, generate
+from agents.simdata.synthetic import SyntheticConfig, generate
 from models.look_table import LookTable
 from models.look_table_builder import load_or_build_look_table
-from models.paths import RUNS_DIR
+from models.paths import DEFAULT_SIM_ROOT
 
-DEFAULT_SIM_ROOT = RUNS_DIR / "sim"
 """Where the synthetic sets behind sim look tables are rendered."""
 SIM_EPISODE_TARGETS = SyntheticConfig(per_object=3, frames=96, seed=1000)
 """The sim targets of ``--source sim``: 3 scene draws per object, 96 frames per rotation (about
