@@ -363,13 +363,15 @@ class ActiveFLSEnv(gym.Env):
     @property
     def current_frame(self) -> tuple[int, int, int]:
         """(sequence index, frame index, draw) of the latest look."""
-        assert self._spec is not None
+        if self._spec is None:
+            raise RuntimeError("no episode yet: call reset() first")
         return (self._spec.sequence_index, int(self._view_frames[self._viewpoint]),
                 self._spec.draws[self._viewpoint])
 
     # ----------------------------------------------------------------- internals
     def _look(self, viewpoint: int, first: bool) -> None:
-        assert self._spec is not None
+        if self._spec is None:
+            raise RuntimeError("no episode yet: call reset() first")
         sequence = self.table.sequences[self._spec.sequence_index]
         posterior, orientation = self.look_source.look(
             sequence, int(self._view_frames[viewpoint]), self._spec.draws[viewpoint], self.np_random)

@@ -59,3 +59,17 @@ def fit_temperature(logits: np.ndarray, labels: np.ndarray) -> float:
             lo, a = a, b
             b = lo + ratio * (hi - lo)
     return float(np.exp((lo + hi) / 2.0))
+
+
+def confusion_counts(labels: np.ndarray, predicted: np.ndarray, num_classes: int) -> np.ndarray:
+    matrix = np.zeros((num_classes, num_classes), dtype=np.int64)
+    np.add.at(matrix, (labels, predicted), 1)
+    return matrix
+
+
+def confusion_probabilities(counts: np.ndarray, pseudo_count: float = 0.5) -> np.ndarray:
+    """P(predicted z | true x), with ``pseudo_count`` frames per row spread evenly over the
+    outcomes so that no outcome is impossible. (Half a frame per cell would add 8.5 frames to
+    rows of 40-100 and pull the diagonal from about 0.92 to about 0.8.)"""
+    smoothed = counts + pseudo_count / counts.shape[1]
+    return smoothed / smoothed.sum(axis=1, keepdims=True)

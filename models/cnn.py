@@ -9,16 +9,16 @@ a millisecond on one CPU thread.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+import hashlib
+import json
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 
 from models.io import atomic_path
-
-CHECKPOINT_FORMAT = 1
-
 
 @dataclass(frozen=True)
 class CNNConfig:
@@ -45,22 +45,147 @@ class SonarCNN(nn.Module):
         return self.head(self.features(x).mean(dim=(2, 3), keepdim=True))
 
 
-def save_checkpoint(path: Path, payload: dict) -> None:
-    """Atomic torch.save: a temporary file in the same folder, then rename."""
-    with atomic_path(path) as temporary:
-        torch.save({"format": CHECKPOINT_FORMAT, **payload}, temporary)
+class CheckpointError(ValueError):
+    """A checkpoint file is missing, unreadable or not what it claims; the message names it."""
 
 
-def load_checkpoint(path: Path) -> dict:
-    path = Path(path)
+CHECKPOINT_FORMAT = 2
+"""Version of the file layout below (1: pickled payloads, no longer read)."""
+
+
+def _state_dict_hash(state_dict: dict, digest) -> None:
+    for name in sorted(state_dict):
+        digest.update(name.encode())
+        digest.update(state_dict[name].detach().cpu().contiguous().numpy().tobytes())
+
+
+@dataclass(frozen=True)
+class CNNCheckpoint:
+    """A trained observation model, as ``cnn.pt`` holds it.
+
+    The file is ``torch.save`` of a dict of tensors and plain JSON types only, read back with
+    ``torch.load(weights_only=True)``: loading a file can never run code. Every field is
+    checked on load, so a damaged or foreign file fails with a message instead of NaN outputs.
+    """
+
+    cnn_config: dict
+    """:class:`CNNConfig` fields."""
+    state_dict: dict
+    """Weights of the deployed CNN."""
+    class_names: tuple[str, ...]
+    class_prior: np.ndarray
+    """(C,) class frequencies of the training frames."""
+    temperature: float
+    """Calibration temperature (> 0) applied to the logits."""
+    heldout_confusion: np.ndarray
+    """(C, C) P(CNN predicts z | class x) on frames the CNN did not fit, rows summing to 1."""
+    data_manifest_hash: str
+    """Manifest hash of the dataset the CNN was trained on."""
+    train_config: dict
+    """The training settings (grouping, crop, split, ...)."""
+    crossfit_state_dicts: tuple[dict, ...] = ()
+    """Weights of the cross-fitted CNNs (sector split: one per fold)."""
+    experiment_hash: str | None = None
+    """Set by experiments that cache a checkpoint under their own settings."""
+
+    def __post_init__(self) -> None:
+        classes = len(self.class_names)
+        if classes < 2 or not all(isinstance(n, str) and n for n in self.class_names):
+            raise CheckpointError(f"class_names must be at least 2 non-empty names, got {self.class_names!r}")
+        if self.cnn_config.get("num_classes") != classes:
+            raise CheckpointError(f"cnn_config.num_classes {self.cnn_config.get('num_classes')} does not match "
+                                  f"{classes} class names")
+        if not (np.isfinite(self.temperature) and self.temperature > 0):
+            raise CheckpointError(f"temperature must be a finite number > 0, got {self.temperature}")
+        prior = np.asarray(self.class_prior, dtype=np.float64)
+        if prior.shape != (classes,) or not np.all(np.isfinite(prior)) or prior.min() < 0 or not np.isclose(prior.sum(), 1):
+            raise CheckpointError(f"class_prior must be {classes} non-negative numbers summing to 1")
+        confusion = np.asarray(self.heldout_confusion, dtype=np.float64)
+        if (confusion.shape != (classes, classes) or not np.all(np.isfinite(confusion)) or confusion.min() < 0
+                or not np.allclose(confusion.sum(1), 1)):
+            raise CheckpointError(f"heldout_confusion must be a {classes}x{classes} matrix of probability rows")
+
+    def model(self, state_dict: dict | None = None) -> SonarCNN:
+        """The deployed CNN (or one of ``crossfit_state_dicts``), in eval mode."""
+        return build_model(self.cnn_config, self.state_dict if state_dict is None else state_dict)
+
+    def content_hash(self) -> str:
+        """Hash of the weights and metadata (not of the file: ``torch.save`` output is not
+        reproducible byte for byte)."""
+        digest = hashlib.sha256()
+        for state in (self.state_dict, *self.crossfit_state_dicts):
+            _state_dict_hash(state, digest)
+        meta = {k: v for k, v in self._payload().items() if k not in ("state_dict", "crossfit_state_dicts")}
+        digest.update(json.dumps({k: (v.tolist() if isinstance(v, torch.Tensor) else v) for k, v in meta.items()},
+                                 sort_keys=True).encode())
+        return digest.hexdigest()[:16]
+
+    def _payload(self) -> dict:
+        return {"format": CHECKPOINT_FORMAT, "cnn_config": dict(self.cnn_config), "state_dict": self.state_dict,
+                "class_names": list(self.class_names),
+                "class_prior": torch.as_tensor(np.asarray(self.class_prior, dtype=np.float64)),
+                "temperature": float(self.temperature),
+                "heldout_confusion": torch.as_tensor(np.asarray(self.heldout_confusion, dtype=np.float64)),
+                "data_manifest_hash": self.data_manifest_hash, "train_config": json.loads(json.dumps(self.train_config, default=str)),
+                "crossfit_state_dicts": list(self.crossfit_state_dicts), "experiment_hash": self.experiment_hash}
+
+    def save(self, path: str | Path) -> None:
+        """Atomic write: a temporary file in the same folder, then rename."""
+        with atomic_path(Path(path)) as temporary:
+            torch.save(self._payload(), temporary)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "CNNCheckpoint":
+        payload = _load_payload(Path(path), set(f.name for f in fields(cls)))
+        try:
+            checkpoint = cls(
+                cnn_config=payload["cnn_config"], state_dict=payload["state_dict"],
+                class_names=tuple(payload["class_names"]), class_prior=_array(payload["class_prior"]),
+                temperature=float(payload["temperature"]), heldout_confusion=_array(payload["heldout_confusion"]),
+                data_manifest_hash=str(payload["data_manifest_hash"]), train_config=dict(payload["train_config"]),
+                crossfit_state_dicts=tuple(payload["crossfit_state_dicts"]), experiment_hash=payload["experiment_hash"])
+            for state in (checkpoint.state_dict, *checkpoint.crossfit_state_dicts):
+                checkpoint.model(state)
+        except (CheckpointError, TypeError, ValueError, RuntimeError, KeyError) as error:
+            raise CheckpointError(f"{path}: invalid CNN checkpoint: {error}") from error
+        return checkpoint
+
+
+def save_weights(path: str | Path, model: SonarCNN, tag: str) -> None:
+    """Bare CNN weights (an experiment's intermediate model), with a ``tag`` naming the settings
+    they were trained under; the same safe file layout as :class:`CNNCheckpoint`."""
+    with atomic_path(Path(path)) as temporary:
+        torch.save({"format": CHECKPOINT_FORMAT, "cnn_config": asdict(model.config), "state_dict": model.state_dict(),
+                    "tag": tag}, temporary)
+
+
+def load_weights(path: str | Path) -> tuple[SonarCNN, str]:
+    """The model and tag written by :func:`save_weights`."""
+    payload = _load_payload(Path(path), {"cnn_config", "state_dict", "tag"})
+    try:
+        return build_model(payload["cnn_config"], payload["state_dict"]), str(payload["tag"])
+    except (TypeError, ValueError, RuntimeError) as error:
+        raise CheckpointError(f"{path}: invalid CNN weights: {error}") from error
+
+
+def _array(value) -> np.ndarray:
+    return value.numpy() if isinstance(value, torch.Tensor) else np.asarray(value, dtype=np.float64)
+
+
+def _load_payload(path: Path, expected: set[str]) -> dict:
+    """The dict in ``path``, loaded without unpickling objects, with exactly ``expected`` keys."""
     if not path.is_file():
         raise FileNotFoundError(f"CNN checkpoint not found: {path}")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as error:  # torch raises several types for a damaged file
-        raise ValueError(f"{path}: not a readable CNN checkpoint ({error})") from error
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises several types for a damaged or unsafe file
+        raise CheckpointError(f"{path}: not a readable active-fls checkpoint ({str(error).splitlines()[0]})") from error
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not an active-fls CNN checkpoint (format {CHECKPOINT_FORMAT})")
+        raise CheckpointError(f"{path}: not an active-fls checkpoint of format {CHECKPOINT_FORMAT}")
+    keys = set(payload) - {"format"}
+    if keys != expected:
+        missing, unknown = sorted(expected - keys), sorted(keys - expected)
+        raise CheckpointError(f"{path}: checkpoint keys differ (missing {missing}, unknown {unknown})")
     return payload
 
 
@@ -68,7 +193,3 @@ def build_model(config_dict: dict, state_dict: dict) -> SonarCNN:
     model = SonarCNN(CNNConfig(**config_dict))
     model.load_state_dict(state_dict)
     return model.eval()
-
-
-def config_dict(config: CNNConfig) -> dict:
-    return asdict(config)

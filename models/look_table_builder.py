@@ -2,7 +2,7 @@
 
 Which CNN answers for a frame: training-sector frames get the cross-fitted CNN of the other
 half-sector fold (it never saw them); test and guard frames get the deployed CNN. The cache file
-``<cnn_dir>/looks-<key>.npz`` is keyed by the checkpoint's bytes, the data manifest and the
+``<cnn_dir>/looks-<key>.npz`` is keyed by the checkpoint's content (weights and metadata), the data manifest and the
 number of perturbed draws, so a retrained CNN or changed data never reuses a stale table.
 
 With ``other_data=True`` the table may be built over a dataset the CNN was not trained on (a
@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from models import augment
 from models.calibration import softmax
-from models.cnn import build_model, load_checkpoint
+from models.cnn import CNNCheckpoint
 from models.look_table import LookTable, SequenceLooks
 from models.orientation import OrientationEstimator
 from models.paths import resolve_data_dir, cnn_checkpoint
@@ -34,30 +34,30 @@ DEFAULT_PERTURBED_DRAWS = 8
 PERTURBATION_SEED = 2024
 
 
-def _table_key(checkpoint: Path, manifest_hash: str, perturbed_draws: int) -> str:
-    digest = hashlib.sha256(checkpoint.read_bytes())
+def _table_key(checkpoint: CNNCheckpoint, manifest_hash: str, perturbed_draws: int) -> str:
+    digest = hashlib.sha256(checkpoint.content_hash().encode())
     digest.update(f"{manifest_hash}|{perturbed_draws}|{PERTURBATION_SEED}".encode())
     return digest.hexdigest()[:16]
 
 
 def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draws: int = DEFAULT_PERTURBED_DRAWS,
                      progress: bool = True, other_data: bool = False) -> LookTable:
-    checkpoint = cnn_checkpoint(cnn_dir)
-    payload = load_checkpoint(checkpoint)
-    task = Task(payload["train_config"]["grouping"], payload["train_config"]["crop"])
+    path = cnn_checkpoint(cnn_dir)
+    checkpoint = CNNCheckpoint.load(path)
+    task = Task(checkpoint.train_config["grouping"], checkpoint.train_config["crop"])
     dataset = TurntableDataset.open(resolve_data_dir(data_dir), task)
-    if list(dataset.class_names) != payload["class_names"]:
-        raise ValueError(f"{checkpoint}: class names differ from the dataset's ({dataset.class_names})")
+    if dataset.class_names != checkpoint.class_names:
+        raise ValueError(f"{path}: class names differ from the dataset's ({dataset.class_names})")
     manifest_hash = dataset.manifest_hash()
-    same_data = manifest_hash == payload["data_manifest_hash"]
+    same_data = manifest_hash == checkpoint.data_manifest_hash
     if not same_data and not other_data:
-        raise ValueError(f"{checkpoint}: trained on other data (manifest {payload['data_manifest_hash']}, "
+        raise ValueError(f"{path}: trained on other data (manifest {checkpoint.data_manifest_hash}, "
                          f"now {manifest_hash})")
-    if same_data and (payload["train_config"]["split"] != "sector" or len(payload["crossfit_state_dicts"]) != 2):
-        raise ValueError(f"{checkpoint}: the look table needs a CNN trained with --split sector (cross-fitted)")
-    deployed = build_model(payload["cnn_config"], payload["state_dict"])
-    folds = [build_model(payload["cnn_config"], s) for s in payload["crossfit_state_dicts"]]
-    temperature = payload["temperature"]
+    if same_data and (checkpoint.train_config["split"] != "sector" or len(checkpoint.crossfit_state_dicts) != 2):
+        raise ValueError(f"{path}: the look table needs a CNN trained with --split sector (cross-fitted)")
+    deployed = checkpoint.model()
+    folds = [checkpoint.model(s) for s in checkpoint.crossfit_state_dicts]
+    temperature = checkpoint.temperature
     orientation = OrientationEstimator()
     sequences = []
     set_torch_threads(1)
@@ -87,8 +87,8 @@ def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draw
             sequence_id=sequence_id, label=dataset.label(frames[0]), azimuth_deg=azimuth, partition=partition,
             posterior=softmax(logits, temperature), orientation_deg=orientation_deg,
             frame_paths=tuple(str(f.path) for f in frames)))
-    return LookTable(tuple(dataset.class_names), np.asarray(payload["class_prior"]),
-                     np.asarray(payload["heldout_confusion"]), tuple(sequences),
+    return LookTable(tuple(dataset.class_names), np.asarray(checkpoint.class_prior),
+                     np.asarray(checkpoint.heldout_confusion), tuple(sequences),
                      _table_key(checkpoint, manifest_hash, perturbed_draws))
 
 
@@ -97,11 +97,10 @@ def load_or_build_look_table(cnn_dir: Path, data_dir: Path | None = None,
                              other_data: bool = False) -> LookTable:
     """The cached table of this checkpoint and data, built (and cached atomically) when missing."""
     cnn_dir = Path(cnn_dir)
-    checkpoint = cnn_checkpoint(cnn_dir)
-    payload = load_checkpoint(checkpoint)
-    manifest_hash = payload["data_manifest_hash"]
+    checkpoint = CNNCheckpoint.load(cnn_checkpoint(cnn_dir))
+    manifest_hash = checkpoint.data_manifest_hash
     if other_data:
-        task = Task(payload["train_config"]["grouping"], payload["train_config"]["crop"])
+        task = Task(checkpoint.train_config["grouping"], checkpoint.train_config["crop"])
         manifest_hash = TurntableDataset.open(resolve_data_dir(data_dir), task).manifest_hash()
     key = _table_key(checkpoint, manifest_hash, perturbed_draws)
     cache = cnn_dir / f"looks-{key}.npz"

@@ -12,7 +12,7 @@ import torch
 
 from models import augment
 from models.calibration import softmax
-from models.cnn import SonarCNN, build_model, load_checkpoint
+from models.cnn import CNNCheckpoint, SonarCNN
 from models.orientation import OrientationEstimator
 from models.preprocess import preprocess
 
@@ -51,10 +51,9 @@ class Perception:
 
     @classmethod
     def load(cls, checkpoint_path: str | Path) -> "Perception":
-        payload = load_checkpoint(Path(checkpoint_path))
-        return cls(build_model(payload["cnn_config"], payload["state_dict"]), payload["temperature"],
-                   tuple(payload["class_names"]), payload["class_prior"], payload["heldout_confusion"],
-                   payload["data_manifest_hash"])
+        checkpoint = CNNCheckpoint.load(checkpoint_path)
+        return cls(checkpoint.model(), checkpoint.temperature, checkpoint.class_names, checkpoint.class_prior,
+                   checkpoint.heldout_confusion, checkpoint.data_manifest_hash)
 
     def posterior_of_preprocessed(self, image: np.ndarray) -> np.ndarray:
         with torch.inference_mode():

@@ -23,8 +23,9 @@ from tqdm import tqdm
 from models import augment
 from models.io import write_atomic
 from models.paths import CNN_REPORT_NAME, cnn_checkpoint
-from models.calibration import expected_calibration_error, fit_temperature, nll, softmax
-from models.cnn import CNNConfig, SonarCNN, config_dict, save_checkpoint
+from models.calibration import (confusion_counts, confusion_probabilities, expected_calibration_error, fit_temperature,
+                                nll, softmax)
+from models.cnn import CNNCheckpoint, CNNConfig, SonarCNN
 from models.preprocess import INPUT_SIZE, preprocess
 from models.splits import DROPPED, SPLITS, TEST, TRAIN, VAL, crossfit_fold, random_frame_partition, sector_partition
 from models.turntable import Task, TurntableDataset, read_gray
@@ -211,20 +212,6 @@ def _nearest_training_distance(frames: FrameSet, query: np.ndarray, pool: np.nda
     return out
 
 
-def _confusion(labels: np.ndarray, predicted: np.ndarray, num_classes: int) -> np.ndarray:
-    matrix = np.zeros((num_classes, num_classes), dtype=np.int64)
-    np.add.at(matrix, (labels, predicted), 1)
-    return matrix
-
-
-def _row_normalise(counts: np.ndarray, pseudo_count: float = 0.5) -> np.ndarray:
-    """P(predicted z | true x), with ``pseudo_count`` frames per row spread evenly over the
-    outcomes so that no outcome is impossible. (Half a frame per cell would add 8.5 frames to
-    rows of 40-100 and pull the diagonal from about 0.92 to about 0.8.)"""
-    smoothed = counts + pseudo_count / counts.shape[1]
-    return smoothed / smoothed.sum(axis=1, keepdims=True)
-
-
 def _evaluation_views(frames: FrameSet, idx: np.ndarray, kind: str) -> list[np.ndarray]:
     """Preprocessed test images: clean, perturbed (GUIDE condition) or re-cropped (fixed seed)."""
     views = []
@@ -287,9 +274,7 @@ def train_cnn(config: CNNTrainConfig, data_dir: Path, out_dir: Path) -> dict:
     temperature = fit_temperature(np.concatenate([heldout_logits, heldout_logits_perturbed]),
                                   np.concatenate([heldout_labels, heldout_labels]))
     heldout_predicted = softmax(heldout_logits).argmax(1)
-    heldout_confusion = _row_normalise(_confusion(heldout_labels, heldout_predicted, num_classes))
-    heldout_confusion_perturbed = _row_normalise(
-        _confusion(heldout_labels, softmax(heldout_logits_perturbed).argmax(1), num_classes))
+    heldout_confusion = confusion_probabilities(confusion_counts(heldout_labels, heldout_predicted, num_classes))
     class_prior = np.bincount(frames.labels[train_idx], minlength=num_classes) / len(train_idx)
 
     test_labels = frames.labels[test_idx]
@@ -298,7 +283,7 @@ def train_cnn(config: CNNTrainConfig, data_dir: Path, out_dir: Path) -> dict:
     raw = softmax(logits["clean"])
     calibrated = {kind: softmax(v, temperature) for kind, v in logits.items()}
     accuracy = {kind: float((p.argmax(1) == test_labels).mean()) for kind, p in calibrated.items()}
-    confusion = _confusion(test_labels, calibrated["clean"].argmax(1), num_classes)
+    confusion = confusion_counts(test_labels, calibrated["clean"].argmax(1), num_classes)
     per_class = {name: float(confusion[c, c] / max(1, confusion[c].sum())) for c, name in enumerate(dataset.class_names)}
     test_distance = _nearest_training_distance(frames, test_idx, train_idx)
     correct = calibrated["clean"].argmax(1) == test_labels
@@ -341,17 +326,9 @@ def train_cnn(config: CNNTrainConfig, data_dir: Path, out_dir: Path) -> dict:
         "data_manifest_hash": manifest_hash,
         "train_seconds": round(time.perf_counter() - started, 1),
     }
-    save_checkpoint(cnn_checkpoint(out_dir), {
-        "cnn_config": config_dict(final.model.config),
-        "state_dict": final.model.state_dict(),
-        "crossfit_state_dicts": crossfit_states,
-        "class_names": list(dataset.class_names),
-        "class_prior": class_prior,
-        "temperature": temperature,
-        "heldout_confusion": heldout_confusion,
-        "heldout_confusion_perturbed": heldout_confusion_perturbed,
-        "data_manifest_hash": manifest_hash,
-        "train_config": asdict(config),
-    })
+    CNNCheckpoint(cnn_config=asdict(final.model.config), state_dict=final.model.state_dict(),
+                  class_names=tuple(dataset.class_names), class_prior=class_prior, temperature=temperature,
+                  heldout_confusion=heldout_confusion, data_manifest_hash=manifest_hash, train_config=asdict(config),
+                  crossfit_state_dicts=tuple(crossfit_states)).save(cnn_checkpoint(out_dir))
     write_atomic(out_dir / CNN_REPORT_NAME, json.dumps(report, indent=2).encode())
     return report

@@ -10,7 +10,7 @@ from agents.cli import main
 import torch
 
 from models.calibration import softmax
-from models.cnn import load_checkpoint
+from models.cnn import CNNCheckpoint
 from models.preprocess import preprocess
 from models.look_table_builder import load_or_build_look_table
 from models.perception import Perception
@@ -39,10 +39,10 @@ def test_report_and_checkpoint(trained):
     assert on_disk["test_accuracy"] == report["test_accuracy"]
     assert 0.0 <= report["test_accuracy"] <= 1.0 and report["temperature"] > 0
     assert np.array(report["confusion"]).sum() == report["frames"]["test"]
-    payload = load_checkpoint(out / "cnn.pt")
-    assert payload["class_names"] == ["can", "valve", "wrench"]
-    assert len(payload["crossfit_state_dicts"]) == 2
-    assert np.allclose(np.asarray(payload["heldout_confusion"]).sum(1), 1.0)
+    checkpoint = CNNCheckpoint.load(out / "cnn.pt")
+    assert checkpoint.class_names == ("can", "valve", "wrench")
+    assert len(checkpoint.crossfit_state_dicts) == 2
+    assert np.allclose(checkpoint.heldout_confusion.sum(1), 1.0)
     assert not list(out.glob("*.tmp"))
 
 

@@ -14,7 +14,9 @@ from agents.training.config import TrainConfig
 from agents.training.ppo import train_policy
 from agents.simdata.look_tables import sim_look_table
 from agents.simdata.synthetic import SyntheticConfig
-from models.cnn import CNNConfig, SonarCNN, config_dict, save_checkpoint
+from dataclasses import asdict
+
+from models.cnn import CNNCheckpoint, CNNConfig, SonarCNN
 from sim.scene import SonarScene, TargetLayout
 from sim.view_source import CropSpec, SimTarget, SimViewSource
 from sonar_render import ARIS_EXPLORER_3000
@@ -59,11 +61,10 @@ def sim_table(tmp_path_factory):
     """A sim look table of a tiny untrained CNN over 3 rendered objects."""
     root = tmp_path_factory.mktemp("sim_source")
     model = SonarCNN(CNNConfig(len(OBJECTS), 4, 0.0, 64))
-    save_checkpoint(root / "cnn" / "cnn.pt", {
-        "cnn_config": config_dict(model.config), "state_dict": model.state_dict(), "crossfit_state_dicts": [],
-        "class_names": list(OBJECTS), "class_prior": np.full(len(OBJECTS), 1 / 3), "temperature": 0.05,
-        "heldout_confusion": np.full((3, 3), 1 / 3), "data_manifest_hash": "untrained",
-        "train_config": {"split": "sector", "grouping": "objects17", "crop": "object"}})
+    CNNCheckpoint(cnn_config=asdict(model.config), state_dict=model.state_dict(), class_names=OBJECTS,
+                  class_prior=np.full(len(OBJECTS), 1 / 3), temperature=0.05, heldout_confusion=np.full((3, 3), 1 / 3),
+                  data_manifest_hash="untrained",
+                  train_config={"split": "sector", "grouping": "objects17", "crop": "object"}).save(root / "cnn" / "cnn.pt")
     targets = SyntheticConfig(per_object=1, frames=32, objects=OBJECTS, seed=5)
     table = sim_look_table(root / "cnn", targets, root=root / "sim", progress=False)
     return root, table

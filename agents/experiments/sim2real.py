@@ -20,7 +20,7 @@ the look table of that held-out sim set (sim episodes only) and evaluated, besid
 sweep and all_views, on real test episodes, (a) with the sim CNN's beliefs (a system trained
 entirely in sim) and (b) with a real CNN's beliefs when one is given (policy transfer alone).
 
-Outputs: ``DIR/sim2real.json`` (``{"arms": {...}, ...}``, the schema of issue 6 plus details),
+Outputs: ``DIR/sim2real.json`` (``{"arms": {...}, "active": {...}, ...}``),
 ``DIR/sim2real.png`` (accuracy against k per arm).
 """
 
@@ -33,22 +33,20 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from agents.simdata.synthetic import SyntheticConfig, generate
 from agents.evaluation.plots import plot_sim2real
 from models.paths import cnn_checkpoint
 from models.io import write_atomic
-from models.calibration import fit_temperature, softmax
-from models.cnn import build_model, config_dict, load_checkpoint, save_checkpoint
+from models.calibration import confusion_counts, confusion_probabilities, fit_temperature, softmax
+from models.cnn import CNNCheckpoint, load_weights, save_weights
 from models.preprocess import preprocess
 from models.splits import TEST, TRAIN
 from models.train_cnn import CNNTrainConfig, FrameSet, fit, load_frames, predict_logits
 from models.turntable import Task, TurntableDataset
 from models.threads import set_torch_threads
 
-ARMS = ("real_only", "sim_only", "sim_pretrained")
 SHOTS = ("5", "10", "30", "all")
 """Real images per object of the few-shot arms (``all``: every training-sector frame)."""
 
@@ -205,16 +203,15 @@ class Sim2RealExperiment:
         sim = self.sim()
         cfg = self.config
         if path.is_file():
-            saved = torch.load(path, map_location="cpu", weights_only=False)
-            if saved["config_hash"] == cfg.config_hash:
-                return build_model(saved["cnn_config"], saved["state_dict"])
+            model, tag = load_weights(path)
+            if tag == cfg.config_hash:
+                return model
         index = np.arange(len(sim.labels))
         epochs = _epochs_for(cfg.sim_steps, index.size, cfg.cnn.batch_size)
         model = fit(sim, index, None, len(self._class_names), cfg.cnn, seed=1000 + seed, epochs=epochs,
                     desc=f"sim cnn seed {seed}").model
         path.parent.mkdir(parents=True, exist_ok=True)
-        save_checkpoint(path, {"config_hash": cfg.config_hash, "cnn_config": config_dict(model.config),
-                               "state_dict": model.state_dict()})
+        save_weights(path, model, cfg.config_hash)
         return model
 
     def run_arm(self, arm: str, k: str | None, seed: int) -> dict:
@@ -253,7 +250,7 @@ class Sim2RealExperiment:
         heldout_dir = generate(self.config.heldout_synthetic, self.sim_dir(self.config.heldout_synthetic),
                                progress=self.progress)
         if checkpoint.is_file():
-            if load_checkpoint(checkpoint).get("experiment_hash") == self.config.config_hash:
+            if CNNCheckpoint.load(checkpoint).experiment_hash == self.config.config_hash:
                 return cnn_dir
         model = self.sim_model(0)
         train = self.sim()
@@ -261,20 +258,15 @@ class Sim2RealExperiment:
         logits = predict_logits(model, [preprocess(image) for image in heldout.images])
         temperature = fit_temperature(logits, heldout.labels)
         classes = len(self._class_names)
-        counts = np.full((classes, classes), 0.5)  # additive smoothing: no outcome impossible
-        np.add.at(counts, (heldout.labels, softmax(logits, temperature).argmax(1)), 1.0)
-        save_checkpoint(checkpoint, {
-            "cnn_config": config_dict(model.config),
-            "state_dict": model.state_dict(),
-            "crossfit_state_dicts": [],
-            "class_names": list(self._class_names),
-            "class_prior": np.bincount(train.labels, minlength=classes) / len(train.labels),
-            "temperature": temperature,
-            "heldout_confusion": counts / counts.sum(1, keepdims=True),
-            "data_manifest_hash": self._open(self.sim_dir(self.config.synthetic)).manifest_hash(),
-            "train_config": dataclasses.asdict(self.config.cnn),
-            "experiment_hash": self.config.config_hash,
-        })
+        counts = confusion_counts(heldout.labels, softmax(logits, temperature).argmax(1), classes)
+        CNNCheckpoint(
+            cnn_config=dataclasses.asdict(model.config), state_dict=model.state_dict(),
+            class_names=tuple(self._class_names),
+            class_prior=np.bincount(train.labels, minlength=classes) / len(train.labels),
+            temperature=temperature, heldout_confusion=confusion_probabilities(counts),
+            data_manifest_hash=self._open(self.sim_dir(self.config.synthetic)).manifest_hash(),
+            train_config=dataclasses.asdict(self.config.cnn), experiment_hash=self.config.config_hash,
+        ).save(checkpoint)
         return cnn_dir
 
     def active(self) -> dict:

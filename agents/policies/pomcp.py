@@ -1,4 +1,4 @@
-"""POMCP / PO-UCT over exact histogram beliefs: the model-based baseline of issue 5.
+"""POMCP / PO-UCT over exact histogram beliefs: the model-based baseline.
 
 ## The POMDP
 
@@ -28,14 +28,12 @@ arise (the planner only picks allowed actions).
 The observation model does not depend on the viewpoint, and per-viewpoint tables would add
 nothing. The marginal cannot depend on it under the sector protocol: viewpoint k sits at
 azimuth phi + 45 k with phi uniform over the test sectors, a set that a 45-degree rotation maps
-onto itself, so every k (and every offset from the start) sees the same frames; measured on the
-demo table, single-look accuracy per viewpoint spans 0.914-0.921 (train sectors, out-of-fold).
+onto itself, so every k (and every offset from the start) sees the same frames.
 What an offset could carry is the dependence *between* the looks of one episode. Errors are
-correlated, but mostly per sequence rather than per offset: P(wrong | wrong d*45 deg away) =
-0.19, 0.20, 0.22, 0.25 for d = 1..4 against 0.084 if independent (train sectors; the test
-sectors give 0.17, 0.09, 0.19, 0.34). A model of that needs a hidden nuisance (a "hard
-sequence" state), not a confusion matrix per offset; like the env's belief, this model fuses
-looks as independent, so both overrate agreeing looks.
+correlated, but mostly per sequence rather than per offset (README, "What these numbers say"):
+a model of that needs a hidden nuisance (a "hard sequence" state), not a confusion matrix per
+offset; like the env's belief, this model fuses looks as independent, so both overrate
+agreeing looks.
 
 The root belief is the env's real belief (``DecisionState.belief``, the shared update of
 :func:`models.belief.update_belief` over the CNN's soft posteriors). Inside the tree beliefs
@@ -63,7 +61,6 @@ Speed: node tables are flat Python lists (per node: belief, entropy, stop value,
 visited mask, visit count, per-action visits and Q), children sit in one dict keyed by
 (node, action, z), allowed actions per (viewpoint, mask) are precomputed, and all random numbers
 are drawn 64 streams at a time in one vectorised call on the agent's ``numpy.random.Generator``.
-About 15 us per simulation on one core (17 classes).
 """
 
 from __future__ import annotations
