@@ -1,9 +1,11 @@
 """The ``active-fls`` command line.
 
-Each command lives in its own module under ``agents/commands`` and exposes
-``register(subparsers)``; a module may also expose ``register_bench(bench_subparsers)`` to add a
-target to ``active-fls bench``. The parser's ``func`` gets the parsed namespace and returns the
-exit code.
+Each command lives in a module under ``agents/commands`` that exposes ``register(subparsers)``
+(and ``register_bench(bench_targets)`` for a target of ``active-fls bench``); the parser's
+``func`` gets the parsed namespace and returns the exit code. Only the module of the command
+being run is imported, so ``--help`` never loads torch, MuJoCo or matplotlib. Errors the
+project knows (:class:`models.errors.ActiveFLSError`, bad paths, invalid settings) end here as
+one message and exit code 2.
 """
 
 from __future__ import annotations
@@ -12,41 +14,66 @@ import argparse
 import importlib
 import sys
 
-COMMAND_MODULES = [
-    "agents.commands.data",
-    "agents.commands.cnn",
-    "agents.commands.perception_bench",
-    "agents.commands.train_policy",
-    "agents.commands.evaluate",
-    "agents.commands.episode",
-    "agents.commands.render",
-    "agents.commands.synthetic",
-    "agents.commands.experiment",
-    "agents.commands.demo",
-]
+COMMANDS = {
+    "data": ("agents.commands.data", "inspect the real dataset"),
+    "train-cnn": ("agents.commands.cnn", "train, calibrate and evaluate the CNN observation model"),
+    "classify": ("agents.commands.cnn", "print one JSON line of class posteriors per image"),
+    "train-policy": ("agents.commands.train_policy", "train a PPO viewpoint policy on the train sectors"),
+    "evaluate": ("agents.commands.evaluate", "compare viewpoint agents on the test sectors"),
+    "episode": ("agents.commands.episode", "play (and optionally record) one test episode"),
+    "render": ("agents.commands.render", "render simulated sonar frames (one look, or a gallery)"),
+    "make-synthetic": ("agents.commands.synthetic", "render a domain-randomised synthetic turntable dataset"),
+    "experiment": ("agents.commands.experiment", "run a named experiment (sim2real)"),
+    "demo": ("agents.commands.demo", "train CNN and policies, evaluate all agents, print Tables 1 and 2"),
+}
+"""Command -> (module that registers it, one-line help)."""
+BENCH_TARGETS = {
+    "perception": ("agents.commands.perception_bench", "CNN forward pass, orientation, belief update"),
+    "env": ("agents.commands.train_policy", "env steps per second (look table, random allowed actions)"),
+    "render": ("agents.commands.render", "sonar simulator frames per second (one thread)"),
+}
+"""``bench`` target -> (module that registers it, one-line help)."""
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _add(subparsers: argparse._SubParsersAction, table: dict, selected: str | None, hook: str) -> None:
+    """Register the selected entry through its module; every other entry only as a name and help."""
+    module_name = table[selected][0] if selected in table else None
+    if module_name is not None:
+        getattr(importlib.import_module(module_name), hook)(subparsers)
+    for name, (_, help_text) in table.items():
+        if name not in subparsers.choices:
+            subparsers.add_parser(name, help=help_text)
+
+
+def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+    """The parser, with the full flags of the command (and bench target) named in ``argv``."""
+    positional = [a for a in argv if not a.startswith("-")]
+    command = positional[0] if positional else None
     parser = argparse.ArgumentParser(
         prog="active-fls", description="Active multi-view target recognition with forward-looking sonar.")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     bench = commands.add_parser("bench", help="measure speed (one thread, after warm-up)")
-    bench_targets = bench.add_subparsers(dest="target", required=True, metavar="TARGET")
-    for name in COMMAND_MODULES:
-        module = importlib.import_module(name)
-        if hasattr(module, "register"):
-            module.register(commands)
-        if hasattr(module, "register_bench"):
-            module.register_bench(bench_targets)
+    targets = bench.add_subparsers(dest="target", required=True, metavar="TARGET")
+    _add(targets, BENCH_TARGETS, positional[1] if command == "bench" and len(positional) > 1 else None,
+         "register_bench")
+    _add(commands, COMMANDS, command, "register")
+    for subparser in (*commands.choices.values(), *targets.choices.values()):
+        subparser.formatter_class = argparse.ArgumentDefaultsHelpFormatter
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(argv).parse_args(argv)
+    if not hasattr(args, "func"):
+        build_parser(argv).parse_args([*argv, "--help"])
+    from models.errors import ActiveFLSError
+
     try:
         return int(args.func(args) or 0)
-    except (FileNotFoundError, ValueError) as error:
-        print(f"active-fls {args.command}: error: {error}", file=sys.stderr)
+    except (ActiveFLSError, OSError, ValueError) as error:
+        name = " ".join(filter(None, (args.command, getattr(args, "target", None))))
+        print(f"active-fls {name}: error: {error}", file=sys.stderr)
         return 2
 
 

@@ -19,6 +19,7 @@ import torch
 from torch import nn
 
 from models.io import atomic_path
+from models.errors import ActiveFLSError
 
 @dataclass(frozen=True)
 class CNNConfig:
@@ -45,7 +46,7 @@ class SonarCNN(nn.Module):
         return self.head(self.features(x).mean(dim=(2, 3), keepdim=True))
 
 
-class CheckpointError(ValueError):
+class CheckpointError(ActiveFLSError, ValueError):
     """A checkpoint file is missing, unreadable or not what it claims; the message names it."""
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from models.errors import ActiveFLSError
 
 OBJECTS = (
     "brown-glass-bottle", "can", "drink-carton", "drink-sachet", "glass-bottle", "glass-jar",
@@ -51,7 +52,7 @@ DEFAULT_CROP = "object"
 _FRAME_NAME = re.compile(r"^(?P<crop>[a-z]+)-(?P<pose>[a-z]+)-frame-(?P<index>\d{3,})\.png$")
 
 
-class DatasetError(ValueError):
+class DatasetError(ActiveFLSError, ValueError):
     """A problem with the dataset on disk; the message names the file and what is wrong."""
 
 

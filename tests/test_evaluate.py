@@ -13,7 +13,8 @@ import pytest
 from agents.commands import evaluate as evaluate_command
 from agents.env import ActiveFLSEnv
 from agents.episode import play_episode
-from agents.evaluation.evaluate import DEFAULT_AGENTS, EvaluateConfig, draw_episodes, evaluate
+from agents.evaluation.evaluate import EvaluateConfig, draw_episodes, evaluate
+from agents.evaluation.report import DEFAULT_AGENTS
 from agents.policies.base import AgentContext
 from agents.policies.registry import make_agent
 from agents.training.config import TrainConfig

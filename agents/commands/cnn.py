@@ -8,43 +8,45 @@ import sys
 from dataclasses import fields
 from pathlib import Path
 
-from models.paths import CNN_REPORT_NAME, DEFAULT_CNN_DIR, cnn_checkpoint
-from agents.commands.common import add_data_dir
-from models.paths import resolve_data_dir
-from models.perception import Perception
+from agents.commands.common import COUNT, PROBABILITY, SEED, add_data_dir
+from models.cnn_train_config import CNNTrainConfig
+from models.paths import CNN_REPORT_NAME, DEFAULT_CNN_DIR, cnn_checkpoint, resolve_data_dir
 from models.splits import SPLITS
-from models.train_cnn import CNNTrainConfig, train_cnn
-from models.turntable import DatasetError, GROUPINGS, read_gray
+from models.turntable import CROPS, GROUPINGS
 
 REPORT_KEYS = ("test_accuracy", "test_accuracy_perturbed", "test_accuracy_recropped", "shortcut_size_only_accuracy",
                "test_nll", "ece_before", "ece_after", "temperature", "train_seconds")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    d = CNNTrainConfig()
     train = subparsers.add_parser("train-cnn", help="train, calibrate and evaluate the CNN observation model")
-    train.add_argument("--split", choices=SPLITS, default="sector")
-    train.add_argument("--grouping", choices=GROUPINGS, default="objects17")
-    train.add_argument("--crop", choices=("object", "platform"), default="object")
-    train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--max-epochs", type=int, default=CNNTrainConfig.max_epochs)
-    train.add_argument("--width", type=int, default=CNNTrainConfig.width)
-    train.add_argument("--threads", type=int, default=CNNTrainConfig.threads)
-    train.add_argument("--perturb-probability", type=float, default=CNNTrainConfig.perturb_probability,
+    train.add_argument("--split", choices=SPLITS, default=d.split,
+                       help="sector: leak-free; random_frames_leaky: the legacy split, which leaks")
+    train.add_argument("--grouping", choices=GROUPINGS, default=d.grouping, help="label set")
+    train.add_argument("--crop", choices=CROPS, default=d.crop, help="dataset crop")
+    train.add_argument("--seed", type=SEED, default=d.seed, help="seeds the fits and augmentation")
+    train.add_argument("--max-epochs", type=COUNT, default=d.max_epochs, help="epoch budget per fit")
+    train.add_argument("--width", type=COUNT, default=d.width, help="channels of the first conv block")
+    train.add_argument("--threads", type=COUNT, default=d.threads, help="torch threads for training")
+    train.add_argument("--perturb-probability", type=PROBABILITY, default=d.perturb_probability,
                        help="share of training images given the occlusion + jitter perturbation")
-    train.add_argument("--recrop-probability", type=float, default=CNNTrainConfig.recrop_probability,
+    train.add_argument("--recrop-probability", type=PROBABILITY, default=d.recrop_probability,
                        help="share of training images randomly re-cropped (removes the crop-size cue)")
     train.add_argument("--no-hflip", dest="hflip", action="store_false", help="no mirror augmentation")
-    train.add_argument("--out", type=Path, default=DEFAULT_CNN_DIR)
+    train.add_argument("--out", type=Path, default=DEFAULT_CNN_DIR, help="run folder (cnn.pt, cnn_report.json)")
     add_data_dir(train)
     train.set_defaults(func=run_train)
 
     classify = subparsers.add_parser("classify", help="print one JSON line of class posteriors per image")
-    classify.add_argument("images", nargs="+", type=Path, metavar="IMAGE")
-    classify.add_argument("--checkpoint", type=Path, default=cnn_checkpoint(DEFAULT_CNN_DIR))
+    classify.add_argument("images", nargs="+", type=Path, metavar="IMAGE", help="8-bit sonar crops (PNG)")
+    classify.add_argument("--checkpoint", type=Path, default=cnn_checkpoint(DEFAULT_CNN_DIR), help="CNN checkpoint")
     classify.set_defaults(func=run_classify)
 
 
 def run_train(args: argparse.Namespace) -> int:
+    from models.train_cnn import train_cnn
+
     names = {f.name for f in fields(CNNTrainConfig)}
     config = CNNTrainConfig(**{k: v for k, v in vars(args).items() if k in names})
     report = train_cnn(config, resolve_data_dir(args.data_dir), args.out)
@@ -55,6 +57,9 @@ def run_train(args: argparse.Namespace) -> int:
 
 
 def run_classify(args: argparse.Namespace) -> int:
+    from models.perception import Perception
+    from models.turntable import DatasetError, read_gray
+
     perception = Perception.load(args.checkpoint)
     failures = 0
     for path in args.images:

@@ -3,21 +3,19 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
-from models.paths import RUNS_DIR
-
-DEMO_DIR = RUNS_DIR / "demo"
-DEFAULT_CNN_DIR = DEMO_DIR / "cnn"
+from models.paths import DEFAULT_CNN_DIR
 
 
 def add_data_dir(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data-dir", type=Path, default=None,
-                        help="real dataset folder (default: $ACTIVE_FLS_DATA, else data/marine-debris-turntable)")
+                        help="real dataset folder (None: $ACTIVE_FLS_DATA, else data/marine-debris-turntable)")
 
 
 SOURCES = ("real", "sim")
-"""View sources of episodes: the real turntable frames or rendered sim targets (agents/sim_looks.py)."""
+"""View sources of episodes: the real turntable frames or rendered sim targets (agents/simdata/look_tables.py)."""
 
 
 def add_source(parser: argparse.ArgumentParser) -> None:
@@ -37,4 +35,34 @@ def source_table(args: argparse.Namespace):
 
 def add_cnn_dir(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cnn", type=Path, default=DEFAULT_CNN_DIR,
-                        help=f"folder holding cnn.pt (default: {DEFAULT_CNN_DIR.relative_to(RUNS_DIR.parent)})")
+                        help="folder holding the trained CNN (cnn.pt) and its cached look tables")
+
+
+def number(kind: type = float, low: float | None = None, high: float | None = None, *,
+           low_open: bool = False, high_open: bool = False):
+    """argparse ``type``: a finite ``kind`` (int or float) in the given range; the message states
+    the range, so ``--radius-m nan`` or ``--seed -5`` fail at parse time naming the value."""
+    left = "" if low is None else ("(" if low_open else "[") + f"{low:g}"
+    right = "" if high is None else f"{high:g}" + (")" if high_open else "]")
+    valid = f"{'an integer' if kind is int else 'a number'}" + (
+        f" in {left or '(-inf'}, {right or 'inf)'}" if (low is not None or high is not None) else "")
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {valid}") from None
+        if not math.isfinite(value) or (low is not None and (value <= low if low_open else value < low)) or (
+                high is not None and (value >= high if high_open else value > high)):
+            raise argparse.ArgumentTypeError(f"{text!r} is not {valid}")
+        return value
+
+    parse.__name__ = valid  # argparse names the type in its messages
+    return parse
+
+
+SEED = number(int, 0)
+COUNT = number(int, 1)
+"""A positive integer."""
+PROBABILITY = number(float, 0.0, 1.0)
+POSITIVE = number(float, 0.0, low_open=True)

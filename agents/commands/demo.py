@@ -14,13 +14,11 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from agents.commands.common import add_data_dir
-from agents.evaluation.evaluate import EvaluateConfig, evaluate
+from agents.commands.common import SEED, add_data_dir
+from agents.evaluation.config import EvaluateConfig
 from agents.training.config import TrainConfig
-from agents.training.ppo import train_policy
-from models.look_table_builder import load_or_build_look_table
+from models.cnn_train_config import CNNTrainConfig
 from models.paths import CNN_REPORT_NAME, DEMO_DIR, RUNS_DIR, cnn_checkpoint, resolve_data_dir
-from models.train_cnn import CNNTrainConfig, train_cnn
 from models.turntable import Task, TurntableDataset
 
 PERTURBED_TRAINING_SHARE = 0.5
@@ -62,9 +60,9 @@ POLICIES = {
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("demo", help="train CNN and policies, evaluate all agents, print Tables 1 and 2",
                                    description=__doc__.splitlines()[0])
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="quick")
-    parser.add_argument("--out", type=Path, default=None, help="run folder (default: runs/demo, or runs/PRESET)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="quick", help="training and evaluation budgets")
+    parser.add_argument("--out", type=Path, default=None, help="run folder (None: runs/demo, or runs/PRESET)")
+    parser.add_argument("--seed", type=SEED, default=0, help="seeds the CNN, the policies and the episodes")
     add_data_dir(parser)
     parser.set_defaults(func=run)
 
@@ -85,6 +83,11 @@ def _stage(title: str) -> float:
 
 
 def run(args: argparse.Namespace) -> int:
+    from agents.evaluation.evaluate import evaluate
+    from agents.training.ppo import train_policy
+    from models.look_table_builder import load_or_build_look_table
+    from models.train_cnn import train_cnn
+
     preset = PRESETS[args.preset]
     out = args.out or (DEMO_DIR if args.preset == "quick" else RUNS_DIR / args.preset)
     data_dir = resolve_data_dir(args.data_dir)
@@ -94,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
     t = _stage("1/4 CNN observation model (sector split, cross-fitted, calibrated)")
     cnn_config = CNNTrainConfig(max_epochs=preset.cnn_max_epochs, seed=args.seed)
     if _cnn_is_current(cnn_dir, cnn_config, data_dir):
-        print(f"reusing {cnn_dir / 'cnn.pt'}")
+        print(f"reusing {cnn_checkpoint(cnn_dir)}")
         report = json.loads((cnn_dir / CNN_REPORT_NAME).read_text())
     else:
         report = train_cnn(cnn_config, data_dir, cnn_dir)

@@ -11,31 +11,31 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
-from agents.commands.common import add_cnn_dir, add_data_dir, add_source, source_table
-from models.protocol import VIEWPOINT_RADIUS_M
-from agents.env import ActiveFLSEnv
+from agents.commands.common import POSITIVE, SEED, add_cnn_dir, add_data_dir, add_source, source_table
 from models.paths import DEFAULT_POLICY_ROOT, cnn_checkpoint
-from models.threads import set_torch_threads
+from models.protocol import VIEWPOINT_RADIUS_M
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("episode", help="play (and optionally record) one test episode",
                                    description=__doc__.splitlines()[0])
     add_source(parser)
-    parser.add_argument("--agent", required=True, help="agent name (agents.policies.AGENT_FACTORIES)")
-    parser.add_argument("--seed", type=int, default=0, help="draws the episode and seeds the agent")
+    parser.add_argument("--agent", required=True, help="agent name (agents/policies/registry.py)")
+    parser.add_argument("--seed", type=SEED, default=0, help="draws the episode and seeds the agent")
     parser.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd", help="write a rerun recording here")
     parser.add_argument("--policy", type=Path, default=None, metavar="DIR",
                         help=f"trained policy folder (default for PPO agents: {DEFAULT_POLICY_ROOT}/AGENT)")
     add_cnn_dir(parser)
     add_data_dir(parser)
     parser.add_argument("--perturbed", action="store_true", help="the perturbed condition (occlusion + jitter)")
-    parser.add_argument("--radius-m", type=float, default=VIEWPOINT_RADIUS_M, help="radius of the viewpoint circle")
+    parser.add_argument("--radius-m", type=POSITIVE, default=VIEWPOINT_RADIUS_M, help="radius of the viewpoint circle")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from agents.env import ActiveFLSEnv
+    from models.threads import set_torch_threads
     from agents.policies.registry import POLICY_AGENTS, make_agent
     from agents.policies.base import AgentContext
     from agents.episode import play_episode

@@ -5,8 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from agents.commands.common import add_cnn_dir, add_data_dir, add_source, source_table
-from agents.evaluation.evaluate import CONDITIONS, EvaluateConfig, evaluate
+from agents.commands.common import COUNT, SEED, add_cnn_dir, add_data_dir, add_source, number, source_table
+from agents.evaluation.config import EvaluateConfig
+from models.protocol import CONDITIONS
+
+STOP_CONFIDENCE = number(float, 0.0, 1.0, low_open=True)
 
 
 def _policy(value: str) -> tuple[str, Path]:
@@ -21,7 +24,7 @@ def _comma_list(cast):
     def parse(text: str) -> tuple:
         try:
             return tuple(cast(item) for item in text.split(",") if item)
-        except ValueError as error:
+        except (ValueError, argparse.ArgumentTypeError) as error:
             raise argparse.ArgumentTypeError(f"{text!r}: {error}") from error
     return parse
 
@@ -31,7 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("evaluate", help="compare viewpoint agents on the test sectors",
                                    description=__doc__.splitlines()[0])
     parser.add_argument("--agents", default=",".join(d.agents), help="comma-separated agent names")
-    parser.add_argument("--episodes", type=int, default=d.episodes, help="test episodes per condition")
+    parser.add_argument("--episodes", type=COUNT, default=d.episodes, help="test episodes per condition")
     parser.add_argument("--out", type=Path, default=d.out_dir, help="report folder")
     add_cnn_dir(parser)
     add_data_dir(parser)
@@ -39,26 +42,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--policy", type=_policy, action="append", default=[], metavar="NAME=DIR",
                         help="trained policy folder of an agent (default runs/demo/ppo/NAME for proposed and "
                              "model_free); a new NAME adds an ablation row, e.g. proposed_no_info=DIR")
-    parser.add_argument("--seed", type=int, default=d.seed)
+    parser.add_argument("--seed", type=SEED, default=d.seed, help="draws the episodes and seeds the agents")
     parser.add_argument("--conditions", default=",".join(d.conditions), help=f"subset of {','.join(CONDITIONS)}")
-    parser.add_argument("--stop-confidence", type=float, default=d.stop_confidence,
+    parser.add_argument("--stop-confidence", type=STOP_CONFIDENCE, default=d.stop_confidence,
                         help="confidence stop of random, sweep and greedy_eig")
-    parser.add_argument("--stop-confidences", type=_comma_list(float), default=(),
+    parser.add_argument("--stop-confidences", type=_comma_list(STOP_CONFIDENCE), default=(),
                         help="comma-separated extra confidence stops (e.g. 0.9,0.99,0.999): one row NAME@C each "
                              "for greedy_eig, random and sweep, and accuracy_vs_looks_pareto.png")
     parser.add_argument("--pomcp-budgets", type=_comma_list(str), default=(),
                         help="comma-separated POMCP budgets per decision, N simulations or Tms (e.g. 50,200,800): "
                              "one agent row pomcp@BUDGET each, and pomcp_budget.png")
-    parser.add_argument("--live-timing-episodes", type=int, default=d.live_timing_episodes,
+    parser.add_argument("--live-timing-episodes", type=number(int, 0), default=d.live_timing_episodes,
                         help="episodes per agent timed live with the CNN (0: table timing)")
     parser.add_argument("--rerun-dir", type=Path, default=None, metavar="DIR",
                         help="write rerun recordings here: CONDITION_AGENT_epNNNN_CLASS_correct|wrong.rrd")
-    parser.add_argument("--rerun-episodes", type=int, default=d.rerun_episodes, metavar="K",
+    parser.add_argument("--rerun-episodes", type=number(int, 0), default=d.rerun_episodes, metavar="K",
                         help="episodes recorded per agent and condition with --rerun-dir")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from agents.evaluation.evaluate import evaluate
+
     config = EvaluateConfig(
         agents=tuple(a for a in args.agents.split(",") if a), out_dir=args.out, episodes=args.episodes,
         seed=args.seed, cnn_dir=args.cnn, data_dir=args.data_dir, policy_dirs=tuple(args.policy),

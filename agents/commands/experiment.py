@@ -10,7 +10,8 @@ from pathlib import Path
 
 from models.paths import DEFAULT_CNN_DIR
 from agents.commands.common import add_data_dir
-from agents.experiments.sim2real import QUICK, SHOTS, Sim2RealConfig, Sim2RealExperiment
+from agents.commands.common import number
+from agents.experiments.sim2real_config import QUICK, SHOTS, Sim2RealConfig
 from models.paths import resolve_data_dir
 
 EXPERIMENTS = ("sim2real",)
@@ -23,9 +24,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("name", choices=EXPERIMENTS)
     parser.add_argument("--out", type=Path, required=True, help="experiment folder (reruns resume from it)")
     add_data_dir(parser)
-    parser.add_argument("--seeds", type=int, default=None, help=f"seeds per arm (default {defaults.seeds})")
+    parser.add_argument("--seeds", type=number(int, 1), default=None, help=f"seeds per arm (default {defaults.seeds})")
     parser.add_argument("--shots", default=None, help=f"comma-separated k values from {','.join(SHOTS)}")
-    parser.add_argument("--policy-timesteps", type=int, default=None,
+    parser.add_argument("--policy-timesteps", type=number(int, 0), default=None,
                         help=f"PPO steps of the sim-trained policy (default {defaults.policy_timesteps}; 0 skips it)")
     parser.add_argument("--real-cnn", type=Path, default=DEFAULT_CNN_DIR,
                         help="real CNN folder whose beliefs the sim-trained policy is also evaluated with")
@@ -36,6 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from agents.experiments.sim2real import Sim2RealExperiment
+
     config = QUICK if args.quick else Sim2RealConfig()
     overrides = {}
     if args.seeds is not None:

@@ -8,15 +8,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
+from agents.commands.common import COUNT
 from models.paths import DEFAULT_CNN_DIR, cnn_checkpoint
-from models.belief import uniform_belief, update_belief
-from models.cnn import CNNConfig, SonarCNN
-from models.orientation import OrientationEstimator, orientation_reference
-from models.perception import Perception
-from models.preprocess import INPUT_SIZE, preprocess
-from models.threads import set_torch_threads
 
 WARMUP = 20
 
@@ -25,7 +19,7 @@ def register_bench(bench_targets: argparse._SubParsersAction) -> None:
     bench = bench_targets.add_parser("perception", help="CNN forward pass, orientation (fast and reference), belief update")
     bench.add_argument("--checkpoint", type=Path, default=cnn_checkpoint(DEFAULT_CNN_DIR),
                        help="CNN to time (an untrained CNN of the default size when the file is missing)")
-    bench.add_argument("--repeats", type=int, default=500)
+    bench.add_argument("--repeats", type=COUNT, default=500, help="timed calls per figure")
     bench.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
     bench.set_defaults(func=run)
 
@@ -42,6 +36,15 @@ def _median_seconds(function, repeats: int) -> float:
 
 
 def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from models.belief import uniform_belief, update_belief
+    from models.cnn import CNNConfig, SonarCNN
+    from models.orientation import OrientationEstimator, orientation_reference
+    from models.perception import Perception
+    from models.preprocess import INPUT_SIZE, preprocess
+    from models.threads import set_torch_threads
+
     set_torch_threads(1)
     rng = np.random.default_rng(0)
     raw = (rng.rayleigh(30.0, (96, 80)) + 40.0 * (np.hypot(*np.mgrid[-48:48, -40:40]) < 15)).clip(0, 255).astype(np.uint8)

@@ -5,21 +5,24 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from agents.simdata.synthetic import SyntheticConfig, generate
+from agents.commands.common import COUNT, SEED, number
+from agents.simdata.synthetic import SyntheticConfig
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     defaults = SyntheticConfig()
     parser = subparsers.add_parser("make-synthetic", help="render a domain-randomised synthetic turntable dataset",
                                    description=__doc__.splitlines()[0])
-    parser.add_argument("--per-object", type=int, default=defaults.per_object, help="scene draws (sequences) per object")
-    parser.add_argument("--frames", type=int, default=defaults.frames, help="looks per sequence over 360 degrees")
-    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--per-object", type=COUNT, default=defaults.per_object, help="scene draws (sequences) per object")
+    parser.add_argument("--frames", type=number(int, 2), default=defaults.frames, help="looks per sequence over 360 degrees")
+    parser.add_argument("--seed", type=SEED, default=defaults.seed, help="seeds every scene draw and frame")
     parser.add_argument("--out", type=Path, required=True, help="dataset folder (an interrupted run resumes here)")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from agents.simdata.synthetic import generate
+
     config = SyntheticConfig(per_object=args.per_object, frames=args.frames, seed=args.seed)
     out_dir = generate(config, args.out)
     print(f"synthetic dataset {config.config_hash}: {out_dir} "

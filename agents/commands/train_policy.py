@@ -7,12 +7,9 @@ import json
 import time
 from pathlib import Path
 
-
-from agents.commands.common import add_cnn_dir, add_data_dir, add_source, source_table
-from models.paths import DEFAULT_POLICY_ROOT, POLICY_CONFIG_NAME
+from agents.commands.common import COUNT, SEED, add_cnn_dir, add_data_dir, add_source, source_table
 from agents.training.config import PPO_AGENTS, TrainConfig
-from agents.training.ppo import make_env, measure_env_steps_per_s, train_policy
-from models.paths import RUNS_DIR
+from models.paths import DEFAULT_POLICY_ROOT, POLICY_CONFIG_NAME, RUNS_DIR
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -26,18 +23,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_cnn_dir(parser)
     add_data_dir(parser)
     add_source(parser)
-    parser.add_argument("--timesteps", type=int, default=defaults.timesteps, help="total env steps")
-    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--timesteps", type=COUNT, default=defaults.timesteps, help="total env steps")
+    parser.add_argument("--seed", type=SEED, default=defaults.seed, help="seeds numpy, torch, the envs and PPO")
     parser.add_argument("--perturbed", action="store_true",
                         help="mix perturbed episodes (occlusion + jitter draws) into training, half of them")
     parser.add_argument("--no-orientation", action="store_true", help="ablation: drop the cos/sin aspect features")
     parser.add_argument("--no-info-reward", action="store_true", help="ablation: drop the entropy-reduction reward")
-    parser.add_argument("--n-envs", type=int, default=defaults.n_envs)
-    parser.add_argument("--checkpoint-every", type=int, default=defaults.checkpoint_every, help="env steps")
+    parser.add_argument("--n-envs", type=COUNT, default=defaults.n_envs, help="parallel envs (one process)")
+    parser.add_argument("--checkpoint-every", type=COUNT, default=defaults.checkpoint_every,
+                        help="env steps between checkpoints")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from agents.training.ppo import train_policy
+
     config = TrainConfig(
         agent=args.agent, out_dir=args.out or DEFAULT_POLICY_ROOT / args.agent, cnn_dir=args.cnn,
         data_dir=args.data_dir, timesteps=args.timesteps, seed=args.seed,
@@ -57,12 +57,13 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     parser = bench_subparsers.add_parser("env", help="env steps per second (look table, random allowed actions)")
     add_cnn_dir(parser)
     add_data_dir(parser)
-    parser.add_argument("--steps", type=int, default=50_000)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--steps", type=COUNT, default=50_000, help="timed env steps")
+    parser.add_argument("--seed", type=SEED, default=0, help="seeds the random actions")
     parser.set_defaults(func=run_bench)
 
 
 def run_bench(args: argparse.Namespace) -> int:
+    from agents.training.ppo import make_env, measure_env_steps_per_s
     from models.look_table_builder import load_or_build_look_table
 
     table = load_or_build_look_table(args.cnn, data_dir=args.data_dir, progress=True)

@@ -21,9 +21,10 @@ from models.io import atomic_path
 from models.look_table import LookTable
 from sim.scene import DEFAULT_SONAR_TILT_DEG
 from sonar_render import SonarConfig
+from models.errors import ActiveFLSError
 
 
-class RecordingWriteError(OSError):
+class RecordingWriteError(ActiveFLSError, OSError):
     """A recording could not be written; the message names the file."""
 
 

@@ -1,0 +1,49 @@
+"""The settings of one CNN training job (:class:`CNNTrainConfig`), apart from the trainer so that
+reading them needs no torch."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from models.splits import SPLITS
+from models.turntable import Task
+
+
+@dataclass(frozen=True)
+class CNNTrainConfig:
+    """One CNN training job."""
+
+    split: str = "sector"
+    """``sector`` (leak-free, default) or ``random_frames_leaky`` (legacy, leaks)."""
+    grouping: str = "objects17"
+    """Label set: objects17, objects18, classes12 or materials6."""
+    crop: str = "object"
+    """Dataset crop: ``object`` or ``platform``."""
+    width: int = 24
+    """Channels of the first conv block (then 2w, 4w, 4w)."""
+    dropout: float = 0.3
+    max_epochs: int = 40
+    """Epoch budget of the cosine schedule; early stopping usually ends sooner."""
+    patience: int = 8
+    """Epochs without validation improvement before stopping."""
+    batch_size: int = 64
+    learning_rate: float = 3e-3
+    weight_decay: float = 5e-4
+    perturb_probability: float = 0.5
+    """Share of training images that get the GUIDE's perturbation (occlusion + jitter)."""
+    recrop_probability: float = 0.8
+    """Share of training images randomly re-cropped (removes the crop size/aspect cue)."""
+    hflip: bool = True
+    """Mirror across the bearing axis (a mirrored target is a plausible target)."""
+    seed: int = 0
+    threads: int = 2
+    frames_per_sequence: int | None = None
+    """Keep only every k-th frame so that this many remain per sequence (smoke tests)."""
+
+    def __post_init__(self) -> None:
+        if self.split not in SPLITS:
+            raise ValueError(f"unknown split {self.split!r}; choose one of {SPLITS}")
+        Task(self.grouping, self.crop)  # validates both
+        for name in ("width", "max_epochs", "batch_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
