@@ -13,6 +13,9 @@ so the deployed CNN answers for every frame.
 from __future__ import annotations
 
 import hashlib
+import json
+import warnings
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +30,7 @@ from models.orientation import OrientationEstimator
 from models.paths import resolve_data_dir, cnn_checkpoint
 from models.preprocess import preprocess
 from models.splits import TRAIN, crossfit_fold, sector_partition
-from models.turntable import Task, TurntableDataset, read_gray
+from models.turntable import DatasetError, Task, TurntableDataset, read_gray
 from models.threads import set_torch_threads
 
 DEFAULT_PERTURBED_DRAWS = 8
@@ -98,14 +101,19 @@ def load_or_build_look_table(cnn_dir: Path, data_dir: Path | None = None,
     """The cached table of this checkpoint and data, built (and cached atomically) when missing."""
     cnn_dir = Path(cnn_dir)
     checkpoint = CNNCheckpoint.load(cnn_checkpoint(cnn_dir))
-    manifest_hash = checkpoint.data_manifest_hash
-    if other_data:
-        task = Task(checkpoint.train_config["grouping"], checkpoint.train_config["crop"])
-        manifest_hash = TurntableDataset.open(resolve_data_dir(data_dir), task).manifest_hash()
+    task = Task(checkpoint.train_config["grouping"], checkpoint.train_config["crop"])
+    # The data must be there and be what the key says, cached or not (a table also names frames).
+    manifest_hash = TurntableDataset.open(resolve_data_dir(data_dir), task).manifest_hash()
+    if manifest_hash != checkpoint.data_manifest_hash and not other_data:
+        raise DatasetError(f"{resolve_data_dir(data_dir)}: not the data {cnn_checkpoint(cnn_dir)} was trained on "
+                           f"(manifest {manifest_hash}, the checkpoint's {checkpoint.data_manifest_hash})")
     key = _table_key(checkpoint, manifest_hash, perturbed_draws)
     cache = cnn_dir / f"looks-{key}.npz"
     if cache.is_file():
-        return LookTable.load(cache)
+        try:
+            return LookTable.load(cache)
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as error:
+            warnings.warn(f"{cache}: unreadable look table cache ({error}); rebuilding it")
     table = build_look_table(cnn_dir, data_dir, perturbed_draws, progress, other_data)
     table.save(cache)
     return table

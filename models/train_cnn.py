@@ -21,7 +21,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from models import augment
-from models.io import write_atomic
+from models.io import ensure_writable_dir, write_atomic
 from models.paths import CNN_REPORT_NAME, cnn_checkpoint
 from models.calibration import (confusion_counts, confusion_probabilities, expected_calibration_error, fit_temperature,
                                 nll, softmax)
@@ -193,8 +193,7 @@ def train_cnn(config: CNNTrainConfig, data_dir: Path, out_dir: Path) -> dict:
     """Train, calibrate and evaluate; write ``out_dir/cnn.pt`` and ``out_dir/cnn_report.json``."""
     started = time.perf_counter()
     set_torch_threads(config.threads)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = ensure_writable_dir(out_dir, "the CNN")
     dataset = TurntableDataset.open(data_dir, Task(config.grouping, config.crop))
     frames = load_frames(dataset, config.split, config.seed, config.frames_per_sequence)
     num_classes = len(dataset.class_names)

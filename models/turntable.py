@@ -84,10 +84,29 @@ def label_of(object_name: str, grouping: str) -> str:
     raise ValueError(f"unknown grouping {grouping!r}; choose one of {GROUPINGS}")
 
 
+MAX_PROBLEMS_SHOWN = 10
+"""Problems a DatasetError lists before it says how many more there are."""
+MIN_SIDE_PX, MAX_SIDE_PX, MAX_ASPECT = 8, 2048, 8.0
+"""What can be a sonar crop: real ARIS crops are 48-226 px a side; anything else is refused
+before it is decoded (a small PNG can decode to gigabytes)."""
+SYNTHETIC_MANIFEST = "manifest.json"
+"""A synthetic set's manifest at its root (agents/simdata/synthetic.py); such a set may hold
+objects outside OBJECTS."""
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _fail_on(problems: list[str], root: Path) -> None:
+    if problems:
+        shown = "\n  ".join(problems[:MAX_PROBLEMS_SHOWN])
+        more = len(problems) - MAX_PROBLEMS_SHOWN
+        raise DatasetError(f"{root}: {len(problems)} problem(s) in the dataset:\n  {shown}"
+                           + (f"\n  ... and {more} more" if more > 0 else ""))
+
+
 def scan_sequences(root: Path, crop: str = DEFAULT_CROP) -> dict[str, list[Frame]]:
-    """Every sequence of one crop, frames in order. Raises DatasetError on a missing folder, a
-    malformed file name or a gap in the frame numbers. Object folders not in OBJECTS are read
-    too (synthetic sets may add objects)."""
+    """Every sequence of one crop, frames in order. Every problem is collected first (an unknown
+    object folder, a malformed file name, an unknown pose, two files with one frame number, a
+    gap in the numbers) and reported together in one DatasetError (the first few, then a count)."""
     root = Path(root)
     if crop not in CROPS:
         raise ValueError(f"unknown crop {crop!r}; choose one of {CROPS}")
@@ -96,44 +115,77 @@ def scan_sequences(root: Path, crop: str = DEFAULT_CROP) -> dict[str, list[Frame
     folders = sorted(p for p in root.iterdir() if p.is_dir())
     if not folders:
         raise DatasetError(f"{root}: no object folders found")
+    synthetic = (root / SYNTHETIC_MANIFEST).is_file()
+    problems: list[str] = []
     indices: dict[tuple[str, str], dict[int, Path]] = defaultdict(dict)
     for folder in folders:
+        if folder.name not in OBJECTS and not synthetic:
+            problems.append(f"{folder.name}/: not an object of the dataset (known: {', '.join(OBJECTS)})")
+            continue
         for path in sorted(folder.glob("*.png")):
             match = _FRAME_NAME.match(path.name)
             if match is None:
-                raise DatasetError(f"{path}: file name is not <crop>-<pose>-frame-NNN.png")
+                problems.append(f"{folder.name}/{path.name}: file name is not <crop>-<pose>-frame-NNN.png")
+                continue
             if match["crop"] != crop:
                 continue
             if match["pose"] not in POSES:
-                raise DatasetError(f"{path}: unknown pose {match['pose']!r} (expected {POSES})")
-            indices[(folder.name, match["pose"])][int(match["index"])] = path
+                problems.append(f"{folder.name}/{path.name}: unknown pose {match['pose']!r} (expected sideways or "
+                                "standing, in synthetic sets followed by a two-letter draw tag)")
+                continue
+            seen = indices[(folder.name, match["pose"])]
+            index = int(match["index"])
+            if index in seen:
+                problems.append(f"{folder.name}/{path.name}: frame {index} also in {seen[index].name}")
+                continue
+            seen[index] = path
     sequences: dict[str, list[Frame]] = {}
     for (object_name, pose), by_index in sorted(indices.items()):
         count = len(by_index)
         missing = sorted(set(range(count)) - set(by_index))
         if missing:
-            raise DatasetError(
-                f"{root / object_name}: {crop}-{pose} has a gap in frame numbers "
-                f"(frame {missing[0]:03d} missing of 0..{max(by_index):03d})")
+            problems.append(f"{object_name}/: {crop}-{pose} has a gap in frame numbers "
+                            f"(frame {missing[0]:03d} missing of 0..{max(by_index):03d})")
+            continue
         frames = [Frame(by_index[i], object_name, crop, pose, i, count) for i in range(count)]
         sequences[frames[0].sequence_id] = frames
+    _fail_on(problems, root)
     if not sequences:
         raise DatasetError(f"{root}: no {crop}-crop frames found")
     return sequences
 
 
+def _check_png_size(path: Path, header: bytes) -> None:
+    """Refuse a PNG whose declared size cannot be a sonar crop, before decoding it."""
+    if len(header) < 24 or header[12:16] != b"IHDR":
+        raise DatasetError(f"{path}: not a readable PNG (no image header)")
+    width, height = int.from_bytes(header[16:20], "big"), int.from_bytes(header[20:24], "big")
+    _check_shape(path, height, width)
+
+
+def _check_shape(path: Path, height: int, width: int) -> None:
+    if not (MIN_SIDE_PX <= min(height, width) and max(height, width) <= MAX_SIDE_PX
+            and max(height, width) <= MAX_ASPECT * min(height, width)):
+        raise DatasetError(f"{path}: {width} x {height} px cannot be a sonar crop (sides {MIN_SIDE_PX}-{MAX_SIDE_PX} "
+                           f"px, aspect at most {MAX_ASPECT:g})")
+
+
 def read_gray(path: Path) -> np.ndarray:
-    """Read a PNG as 8-bit grayscale; DatasetError naming the file when missing, corrupt or empty."""
+    """Read an image as 8-bit grayscale; DatasetError naming the file when it is missing, empty,
+    corrupt, or of a size no sonar crop has (checked on the PNG header, before decoding)."""
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: image file does not exist")
     if path.stat().st_size == 0:
         raise DatasetError(f"{path}: image file is empty (0 bytes)")
+    with path.open("rb") as handle:
+        header = handle.read(24)
+    if header.startswith(_PNG_SIGNATURE):
+        _check_png_size(path, header)
     image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if image is None:
         raise DatasetError(f"{path}: not a readable image (corrupt or not a PNG)")
-    if image.size == 0 or min(image.shape) < 2:
-        raise DatasetError(f"{path}: image has no usable pixels (shape {image.shape})")
+    _check_shape(path, *image.shape[:2])
     return image
 
 

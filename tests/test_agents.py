@@ -218,3 +218,21 @@ def test_resume_refuses_changed_settings(table, tmp_path):
     out = train_policy(tiny("proposed", tmp_path / "p", timesteps=128), table=table)
     with pytest.raises(ValueError, match="other settings"):
         train_policy(tiny("proposed", out, timesteps=256, seed=1), table=table)
+
+
+@pytest.mark.slow
+def test_an_interrupted_run_refuses_other_settings(table, tmp_path, monkeypatch):
+    """The settings are on disk before the first step, so a crash mid-training still guards them."""
+    from sb3_contrib import MaskablePPO
+
+    def crash(self, *args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(MaskablePPO, "learn", crash)
+    with pytest.raises(KeyboardInterrupt):
+        train_policy(tiny("proposed", tmp_path / "p", timesteps=128), table=table)
+    assert not (tmp_path / "p" / "policy.zip").exists()
+    assert json.loads((tmp_path / "p" / "config.json").read_text())["config"]["seed"] == 0
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match="other settings.*seed"):
+        train_policy(tiny("proposed", tmp_path / "p", timesteps=128, seed=1), table=table)

@@ -90,3 +90,30 @@ def test_look_table_is_cached_and_out_of_fold(trained):
     assert seq.posterior.shape[1:] == (3, 3) and np.allclose(seq.posterior.sum(-1), 1.0)
     assert (seq.partition == TRAIN).any() and (seq.partition == TEST).any()
     assert np.all((seq.orientation_deg >= 0) & (seq.orientation_deg < 180))
+
+
+def test_a_cached_look_table_still_needs_its_data(trained, tmp_path):
+    root, out, _ = trained
+    load_or_build_look_table(out, root, perturbed_draws=2, progress=False)
+    with pytest.raises(FileNotFoundError, match="turntable dataset not found"):
+        load_or_build_look_table(out, tmp_path / "moved-away", perturbed_draws=2, progress=False)
+
+
+def test_a_truncated_cache_is_rebuilt(trained):
+    root, out, _ = trained
+    table = load_or_build_look_table(out, root, perturbed_draws=2, progress=False)
+    cache = next(out.glob("looks-*.npz"))
+    cache.write_bytes(cache.read_bytes()[:100])
+    with pytest.warns(UserWarning, match="unreadable look table cache"):
+        rebuilt = load_or_build_look_table(out, root, perturbed_draws=2, progress=False)
+    assert rebuilt.key == table.key
+    np.testing.assert_array_equal(rebuilt.sequences[0].posterior, table.sequences[0].posterior)
+
+
+def test_the_table_key_follows_the_weights_not_the_file_bytes(trained, tmp_path):
+    root, out, _ = trained
+    key = load_or_build_look_table(out, root, perturbed_draws=2, progress=False).key
+    copy = tmp_path / "cnn"
+    copy.mkdir()
+    CNNCheckpoint.load(out / "cnn.pt").save(copy / "cnn.pt")  # a new file, the same weights
+    assert load_or_build_look_table(copy, root, perturbed_draws=2, progress=False).key == key

@@ -132,13 +132,16 @@ def test_threshold_rows_and_pareto_plot(setup):
 def test_cli_defaults():
     parser = argparse.ArgumentParser()
     evaluate_command.register(parser.add_subparsers())
-    args = parser.parse_args(["evaluate", "--policy", "proposed_no_info=/tmp/x", "--episodes", "7"])
+    args = parser.parse_args(["evaluate", "--out", "/tmp/r", "--policy", "proposed_no_info=/tmp/x", "--episodes", "7"])
     assert args.agents.split(",") == list(DEFAULT_AGENTS) and args.episodes == 7
     assert args.policy == [("proposed_no_info", Path("/tmp/x"))]
     assert args.stop_confidences == () and args.pomcp_budgets == ()
-    args = parser.parse_args(["evaluate", "--stop-confidences", "0.9,0.99,0.999", "--pomcp-budgets", "50,20ms"])
+    args = parser.parse_args(["evaluate", "--out", "/tmp/r", "--stop-confidences", "0.9,0.99,0.999",
+                              "--pomcp-budgets", "50,20ms"])
     assert args.stop_confidences == (0.9, 0.99, 0.999) and args.pomcp_budgets == ("50", "20ms")
+    for bad in (["--stop-confidences", "0.9,high"], ["--stop-confidences", "0.9,2"], ["--stop-confidence", "2"],
+                ["--policy", "no-equals-sign"], ["--episodes", "0"], ["--seed", "-5"], ["--episodes", "nan"]):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["evaluate", "--out", "/tmp/r", *bad])
     with pytest.raises(SystemExit):
-        parser.parse_args(["evaluate", "--stop-confidences", "0.9,high"])
-    with pytest.raises(SystemExit):
-        parser.parse_args(["evaluate", "--policy", "no-equals-sign"])
+        parser.parse_args(["evaluate"])  # --out is required: no default overwrites the demo's report

@@ -80,3 +80,28 @@ def test_make_synthetic_command(tmp_path):
     assert main(["make-synthetic", "--per-object", "1", "--frames", "2", "--out", str(tmp_path)]) == 0
     assert (tmp_path / MANIFEST_NAME).is_file()
     assert len(_pngs(tmp_path)) == 18 * 2
+
+
+def test_a_deleted_frame_is_rendered_again(tmp_path):
+    out = generate(TINY, tmp_path / "set", progress=False)
+    frames = sorted(out.rglob("*.png"))
+    original = frames[1].read_bytes()
+    frames[1].unlink()
+    generate(TINY, out, progress=False)
+    assert frames[1].read_bytes() == original
+
+
+def test_refuses_to_write_into_a_folder_that_is_not_a_synthetic_set(fake_turntable):
+    before = sorted(p.name for p in fake_turntable.rglob("*"))
+    with pytest.raises(ValueError, match="holds no synthetic-set manifest.json"):
+        generate(TINY, fake_turntable, progress=False)
+    assert sorted(p.name for p in fake_turntable.rglob("*")) == before
+    assert main(["make-synthetic", "--per-object", "1", "--frames", "2", "--out", str(fake_turntable)]) == 2
+
+
+def test_data_check_accepts_a_synthetic_set(tmp_path, capsys):
+    out = generate(TINY, tmp_path / "set", progress=False)
+    assert main(["data", "check", "--data-dir", str(out)]) == 0
+    assert "(synthetic set)" in capsys.readouterr().out
+    sorted(out.rglob("*-frame-001.png"))[0].unlink()  # a gap in a sequence is still a problem
+    assert main(["data", "check", "--data-dir", str(out)]) == 1

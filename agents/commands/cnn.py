@@ -34,7 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--recrop-probability", type=PROBABILITY, default=d.recrop_probability,
                        help="share of training images randomly re-cropped (removes the crop-size cue)")
     train.add_argument("--no-hflip", dest="hflip", action="store_false", help="no mirror augmentation")
-    train.add_argument("--out", type=Path, default=DEFAULT_CNN_DIR, help="run folder (cnn.pt, cnn_report.json)")
+    train.add_argument("--out", type=Path, required=True, help="run folder (cnn.pt, cnn_report.json)")
     add_data_dir(train)
     train.set_defaults(func=run_train)
 

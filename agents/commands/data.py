@@ -10,7 +10,7 @@ import numpy as np
 
 from agents.commands.common import add_data_dir
 from models.paths import resolve_data_dir
-from models.turntable import CROPS, DatasetError, read_gray, scan_sequences
+from models.turntable import CROPS, SYNTHETIC_MANIFEST, DatasetError, read_gray, scan_sequences
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -23,9 +23,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run_check(args: argparse.Namespace) -> int:
     root = resolve_data_dir(args.data_dir)
+    synthetic = (root / SYNTHETIC_MANIFEST).is_file()
     problems: list[str] = []
     rows: dict[str, dict] = defaultdict(lambda: {"poses": set(), "frames": 0, "heights": [], "widths": []})
     for crop in CROPS:
+        if synthetic and not any(root.glob(f"*/{crop}-*.png")):
+            continue  # synthetic sets render the object crop only
         try:
             sequences = scan_sequences(root, crop)
         except DatasetError as error:
@@ -43,7 +46,7 @@ def run_check(args: argparse.Namespace) -> int:
                 row["frames"] += 1
                 row["heights"].append(image.shape[0])
                 row["widths"].append(image.shape[1])
-    print(f"dataset: {root}")
+    print(f"dataset: {root}{' (synthetic set)' if synthetic else ''}")
     print(f"{'object':<22}{'sequences':>10}{'frames':>8}  {'height px':>12}  {'width px':>12}")
     for name in sorted(rows):
         r = rows[name]

@@ -35,7 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                    description=__doc__.splitlines()[0])
     parser.add_argument("--agents", default=",".join(d.agents), help="comma-separated agent names")
     parser.add_argument("--episodes", type=COUNT, default=d.episodes, help="test episodes per condition")
-    parser.add_argument("--out", type=Path, default=d.out_dir, help="report folder")
+    parser.add_argument("--out", type=Path, required=True, help="report folder (report.json, report.md, plots)")
     add_cnn_dir(parser)
     add_data_dir(parser)
     add_source(parser)

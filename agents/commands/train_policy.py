@@ -9,7 +9,7 @@ from pathlib import Path
 
 from agents.commands.common import COUNT, SEED, add_cnn_dir, add_data_dir, add_source, source_table
 from agents.training.config import PPO_AGENTS, TrainConfig
-from models.paths import DEFAULT_POLICY_ROOT, POLICY_CONFIG_NAME, RUNS_DIR
+from models.paths import POLICY_CONFIG_NAME
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -17,9 +17,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("train-policy", help="train a PPO viewpoint policy on the train sectors",
                                    description=__doc__.splitlines()[0])
     parser.add_argument("--agent", choices=PPO_AGENTS, default=defaults.agent)
-    parser.add_argument("--out", type=Path, default=None,
-                        help=f"policy folder (default: {DEFAULT_POLICY_ROOT.relative_to(RUNS_DIR.parent)}/AGENT); "
-                             "resumes from its latest checkpoint")
+    parser.add_argument("--out", type=Path, required=True,
+                        help="policy folder; a rerun with the same settings resumes from its latest checkpoint")
     add_cnn_dir(parser)
     add_data_dir(parser)
     add_source(parser)
@@ -39,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     from agents.training.ppo import train_policy
 
     config = TrainConfig(
-        agent=args.agent, out_dir=args.out or DEFAULT_POLICY_ROOT / args.agent, cnn_dir=args.cnn,
+        agent=args.agent, out_dir=args.out, cnn_dir=args.cnn,
         data_dir=args.data_dir, timesteps=args.timesteps, seed=args.seed,
         perturbed_probability=0.5 if args.perturbed else 0.0, orientation_features=not args.no_orientation,
         info_reward=not args.no_info_reward, n_envs=args.n_envs, checkpoint_every=args.checkpoint_every)

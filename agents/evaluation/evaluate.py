@@ -40,9 +40,9 @@ from agents.evaluation.plots import (plot_accuracy_curves, plot_accuracy_vs_look
 from agents.evaluation.report import render_markdown
 from agents.policies.base import Agent, AgentContext
 from agents.policies.registry import make_agent
-from models.io import write_atomic
+from models.io import ensure_writable_dir, write_atomic
 from models.look_table import LookTable, SequenceLooks
-from models.paths import cnn_checkpoint
+from models.paths import cnn_checkpoint, resolve_data_dir
 from models.protocol import CONDITIONS
 from models.threads import set_torch_threads
 
@@ -177,9 +177,11 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
     one); ``perception`` overrides loading the checkpoint of ``config.cnn_dir`` for live timing.
     """
     set_torch_threads(1)
+    ensure_writable_dir(config.out_dir, "the report")  # fail before the run, not after it
     if table is None:
         from models.look_table_builder import load_or_build_look_table
 
+        config = replace(config, data_dir=resolve_data_dir(config.data_dir))  # the report names the folder used
         table = load_or_build_look_table(config.cnn_dir, data_dir=config.data_dir, progress=True)
     if perception is None and config.live_timing_episodes > 0:
         perception = _load_perception(config)

@@ -16,23 +16,23 @@ from pathlib import Path
 from agents.simdata.synthetic import SyntheticConfig, generate
 from models.look_table import LookTable
 from models.look_table_builder import load_or_build_look_table
-from models.paths import DEFAULT_SIM_ROOT
-
-"""Where the synthetic sets behind sim look tables are rendered."""
+SIM_TARGETS_FOLDER = "sim-targets"
+"""Sub-folder of a CNN run where the sim targets of its sim look tables are rendered."""
 SIM_EPISODE_TARGETS = SyntheticConfig(per_object=3, frames=96, seed=1000)
 """The sim targets of ``--source sim``: 3 scene draws per object, 96 frames per rotation (about
 the real sequences' frame spacing), a seed apart from any training set's."""
 
 
-def synthetic_dir(config: SyntheticConfig, root: Path = DEFAULT_SIM_ROOT) -> Path:
+def synthetic_dir(config: SyntheticConfig, root: Path) -> Path:
     """The folder a synthetic set of `config` lives in under `root`."""
     return Path(root) / f"synthetic-{config.config_hash}"
 
 
 def sim_look_table(cnn_dir: Path, targets: SyntheticConfig | None = None,
-                   root: Path = DEFAULT_SIM_ROOT, progress: bool = True) -> LookTable:
+                   root: Path | None = None, progress: bool = True) -> LookTable:
     """The look table of the CNN in `cnn_dir` over the sim targets (None: `SIM_EPISODE_TARGETS`),
-    rendered and built when missing."""
+    rendered under `root` (None: the CNN folder's ``sim-targets``) and built when missing."""
     targets = targets if targets is not None else SIM_EPISODE_TARGETS
+    root = Path(cnn_dir) / SIM_TARGETS_FOLDER if root is None else root
     data_dir = generate(targets, synthetic_dir(targets, root), progress=progress)
     return load_or_build_look_table(cnn_dir, data_dir=data_dir, progress=progress, other_data=True)

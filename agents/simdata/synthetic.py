@@ -228,15 +228,18 @@ def read_manifest(out_dir: Path) -> dict | None:
 def generate(config: SyntheticConfig, out_dir: Path, progress: bool = True) -> Path:
     """Render (or finish rendering) the dataset into `out_dir`; returns `out_dir`.
 
-    Raises ValueError when `out_dir` holds a manifest of another config.
+    Completeness is read from the files, not from the manifest's flag, so a deleted frame is
+    rendered again. Raises ValueError when `out_dir` holds a manifest of another config, or files
+    that are not a synthetic set (a real dataset, say), which it must not mix frames into.
     """
     out_dir = Path(out_dir)
     existing = read_manifest(out_dir)
+    if existing is None and out_dir.is_dir() and any(out_dir.iterdir()):
+        raise ValueError(f"{out_dir} is not empty and holds no synthetic-set {MANIFEST_NAME}; choose an empty "
+                         "or new --out")
     if existing is not None and existing["config_hash"] != config.config_hash:
         raise ValueError(f"{out_dir} holds a synthetic set of another config (hash {existing['config_hash']}, "
                          f"asked for {config.config_hash}); choose another --out")
-    if existing is not None and existing["complete"]:
-        return out_dir
     keys = [(o, d) for o in range(len(config.objects)) for d in range(config.per_object)]
     draws = [sample_draw(config, o, d) for o, d in keys]
     write_atomic(out_dir / MANIFEST_NAME, json.dumps(_manifest(config, draws, False), indent=2).encode())

@@ -30,7 +30,7 @@ from agents.env import ActiveFLSEnv
 from agents.evaluation.plots import plot_training_curve
 from agents.policies.ppo import LogBeliefFeatures
 from agents.training.config import TrainConfig
-from models.io import write_atomic
+from models.io import ensure_writable_dir, write_atomic
 from models.look_table import LookTable
 from models.paths import POLICY_CONFIG_NAME, POLICY_MODEL_NAME
 from models.protocol import STOP_ACTION
@@ -126,14 +126,41 @@ RESUME_FREE_FIELDS = ("timesteps", "checkpoint_every", "bench_steps", "out_dir",
 
 
 def _check_resumable(config: TrainConfig, summary_path: Path) -> None:
+    """Refuse to continue a policy folder whose recorded settings differ (written before the
+    first step, so an interrupted run is checked too)."""
     if not summary_path.is_file():
-        return  # interrupted before the first summary: the checkpoint is all there is
+        return
     before = json.loads(summary_path.read_text())["config"]
     now = config.to_json()
     changed = sorted(k for k in now if k not in RESUME_FREE_FIELDS and before.get(k) != now[k])
     if changed:
         raise ValueError(f"{config.out_dir} holds a policy trained with other settings ({', '.join(changed)}); "
                          "resume with the same settings or choose a new --out")
+
+
+def _new_model(config: TrainConfig, vec_env: DummyVecEnv, num_classes: int) -> MaskablePPO:
+    arch = list(config.net_arch)
+    policy_kwargs = {"net_arch": {"pi": arch, "vf": arch}, "activation_fn": nn.Tanh}
+    if config.log_belief_features:
+        policy_kwargs.update(features_extractor_class=LogBeliefFeatures,
+                             features_extractor_kwargs={"num_classes": num_classes})
+    return MaskablePPO(
+        "MlpPolicy", vec_env, learning_rate=config.learning_rate, n_steps=config.n_steps,
+        batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
+        gae_lambda=config.gae_lambda, ent_coef=config.ent_coef, seed=config.seed, device="cpu",
+        policy_kwargs=policy_kwargs, verbose=0)
+
+
+def _load_or_create(config: TrainConfig, vec_env: DummyVecEnv, table: LookTable,
+                    resume_from: Path | None) -> tuple[MaskablePPO, list[dict]]:
+    """The model to train (the latest checkpoint, or a new one) and its training curve so far."""
+    curve_path = Path(config.out_dir) / "training_curve.json"
+    if resume_from is None:
+        return _new_model(config, vec_env, table.num_classes), []
+    model = MaskablePPO.load(resume_from, env=vec_env, device="cpu")
+    curve = [row for row in json.loads(curve_path.read_text())
+             if row["timesteps"] <= model.num_timesteps] if curve_path.is_file() else []
+    return model, curve
 
 
 def train_policy(config: TrainConfig, table: LookTable | None = None) -> Path:
@@ -144,17 +171,16 @@ def train_policy(config: TrainConfig, table: LookTable | None = None) -> Path:
     """
     started = time.time()
     set_torch_threads(1)
+    out_dir = ensure_writable_dir(config.out_dir, "the policy")
+    summary_path = out_dir / POLICY_CONFIG_NAME
+    _check_resumable(config, summary_path)
+    if (out_dir / POLICY_MODEL_NAME).is_file() and summary_path.is_file():
+        if json.loads(summary_path.read_text())["timesteps_done"] >= config.timesteps:
+            return out_dir  # finished with these settings: nothing to do
     if table is None:
         from models.look_table_builder import load_or_build_look_table
 
         table = load_or_build_look_table(config.cnn_dir, data_dir=config.data_dir, progress=True)
-    out_dir = Path(config.out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    summary_path = out_dir / POLICY_CONFIG_NAME
-    if (out_dir / POLICY_MODEL_NAME).is_file() and summary_path.is_file():
-        _check_resumable(config, summary_path)
-        if json.loads(summary_path.read_text())["timesteps_done"] >= config.timesteps:
-            return out_dir  # finished with these settings: nothing to do
 
     # Seeding: one seed for python/numpy/torch, per-env seeds derived from it.
     set_random_seed(config.seed)
@@ -162,26 +188,12 @@ def train_policy(config: TrainConfig, table: LookTable | None = None) -> Path:
     vec_env = DummyVecEnv([lambda: Monitor(make_env(table, config), info_keywords=("correct",))
                            for _ in range(config.n_envs)])
     vec_env.seed(config.seed)
-
-    curve_path = out_dir / "training_curve.json"
     resume_from = latest_checkpoint(out_dir)
-    if resume_from is not None:
-        _check_resumable(config, out_dir / POLICY_CONFIG_NAME)
-        model = MaskablePPO.load(resume_from, env=vec_env, device="cpu")
-        curve = [row for row in json.loads(curve_path.read_text())
-                 if row["timesteps"] <= model.num_timesteps] if curve_path.is_file() else []
-    else:
-        arch = list(config.net_arch)
-        policy_kwargs = {"net_arch": {"pi": arch, "vf": arch}, "activation_fn": nn.Tanh}
-        if config.log_belief_features:
-            policy_kwargs.update(features_extractor_class=LogBeliefFeatures,
-                                 features_extractor_kwargs={"num_classes": table.num_classes})
-        model = MaskablePPO(
-            "MlpPolicy", vec_env, learning_rate=config.learning_rate, n_steps=config.n_steps,
-            batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
-            gae_lambda=config.gae_lambda, ent_coef=config.ent_coef, seed=config.seed, device="cpu",
-            policy_kwargs=policy_kwargs, verbose=0)
-        curve = []
+    model, curve = _load_or_create(config, vec_env, table, resume_from)
+    summary = {"run_name": config.run_name(started), "config": config.to_json(), "env_options": config.env_options,
+               "table_key": table.key, "resumed_from": None if resume_from is None else resume_from.name,
+               "timesteps_done": int(model.num_timesteps), "env_steps_per_s": env_steps_per_s}
+    write_atomic(summary_path, json.dumps(summary, indent=2).encode())  # the settings, before the first step
     already = model.num_timesteps
     remaining = max(config.timesteps - already, 0)
     train_start = time.perf_counter()
@@ -192,20 +204,10 @@ def train_policy(config: TrainConfig, table: LookTable | None = None) -> Path:
     # an earlier checkpoint that would then overwrite policy.zip).
     save_model(model, checkpoint_dir(out_dir) / f"ppo_{model.num_timesteps:09d}.zip")
     save_model(model, out_dir / POLICY_MODEL_NAME)
-    write_atomic(curve_path, json.dumps(curve).encode())
+    write_atomic(out_dir / "training_curve.json", json.dumps(curve).encode())
     plot_training_curve(curve, out_dir / "training_curve.png", title=f"PPO {config.agent}")
-    summary = {
-        "run_name": config.run_name(started),
-        "config": config.to_json(),
-        "env_options": config.env_options,
-        "table_key": table.key,
-        "resumed_from": None if resume_from is None else resume_from.name,
-        "timesteps_done": int(model.num_timesteps),
-        "env_steps_per_s": env_steps_per_s,
-        "ppo_steps_per_s": (model.num_timesteps - already) / train_seconds if remaining else None,
-        "train_seconds": train_seconds,
-        "final_accuracy_train": curve[-1]["accuracy"] if curve else None,
-    }
+    summary.update(timesteps_done=int(model.num_timesteps), train_seconds=train_seconds,
+                   ppo_steps_per_s=(model.num_timesteps - already) / train_seconds if remaining else None,
+                   final_accuracy_train=curve[-1]["accuracy"] if curve else None)
     write_atomic(summary_path, json.dumps(summary, indent=2).encode())
     return out_dir
-
