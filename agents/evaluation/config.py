@@ -10,7 +10,8 @@ from agents.env import RewardWeights
 from agents.evaluation.report import DEFAULT_AGENTS
 from agents.policies.base import DEFAULT_STOP_CONFIDENCE
 from agents.policies.pomcp import PlanningBudget
-from agents.policies.registry import POLICY_AGENTS, THRESHOLD_AGENTS, parse_stop_confidence, variant_names
+from agents.policies.registry import (POLICY_AGENTS, THRESHOLD_AGENTS, check_agent_name, parse_stop_confidence,
+                                      variant_names)
 from models.paths import DEFAULT_CNN_DIR, DEFAULT_POLICY_ROOT, DEMO_DIR
 from models.protocol import CONDITIONS, VIEWPOINT_RADIUS_M
 
@@ -70,6 +71,8 @@ class EvaluateConfig:
         unknown = set(self.conditions) - set(CONDITIONS)
         if unknown:
             raise ValueError(f"unknown conditions {sorted(unknown)}; known: {list(CONDITIONS)}")
+        for name in self.agents:
+            check_agent_name(name, tuple(n for n, _ in self.policy_dirs))
         for budget in self.pomcp_budgets:
             PlanningBudget.parse(budget)
         for confidence in self.stop_confidences:

@@ -178,6 +178,8 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
     """
     set_torch_threads(1)
     ensure_writable_dir(config.out_dir, "the report")  # fail before the run, not after it
+    if config.rerun_dir is not None:
+        ensure_writable_dir(config.rerun_dir, "recordings")
     if table is None:
         from models.look_table_builder import load_or_build_look_table
 
@@ -190,10 +192,6 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
     agents = {name: make_agent(name, replace(context, policy_dir=config.policy_dir(name)))
               for name in config.all_agents}
     live = LiveLookSource(perception, table) if perception is not None else None
-    if config.rerun_dir is not None:
-        from agents.recording.files import check_writable_dir
-
-        check_writable_dir(config.rerun_dir)  # fail before the run, not after it
     report = {"protocol": _protocol(config, table, agents, "live" if live is not None else "table"),
               "conditions": {}}
     trajectory_agent = config.trajectory_agent if config.trajectory_agent in agents else next(iter(agents))

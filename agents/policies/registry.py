@@ -55,6 +55,9 @@ def parse_stop_confidence(text: str | float) -> float:
 
 
 def _with_budget(context: AgentContext, value: str) -> AgentContext:
+    from agents.policies.pomcp import PlanningBudget
+
+    PlanningBudget.parse(value)  # a clear error for pomcp@nonsense
     return replace(context, planning_budget=value)
 
 
@@ -75,6 +78,19 @@ def variant_names(base: str, values) -> tuple[str, ...]:
     if base not in AGENT_VARIANTS:
         raise ValueError(f"{base!r} takes no @ parameter; those that do: {', '.join(AGENT_VARIANTS)}")
     return tuple(f"{base}@{v:g}" if isinstance(v, float) else f"{base}@{v}" for v in values)
+
+
+def check_agent_name(name: str, trained: tuple[str, ...] = ()) -> None:
+    """Refuse a name :func:`make_agent` cannot build: not registered, not ``NAME@VALUE`` of an
+    agent that takes a value (with a valid value), and not a trained policy in ``trained``."""
+    base, sep, value = name.partition("@")
+    if name in AGENT_FACTORIES or name in trained:
+        return
+    if sep and base in AGENT_VARIANTS:
+        AGENT_VARIANTS[base](AgentContext(table=None), value)  # validates the value
+        return
+    known = ", ".join([*AGENT_FACTORIES, *(f"{b}@VALUE" for b in AGENT_VARIANTS)])
+    raise ValueError(f"unknown agent {name!r}; known: {known}, or NAME=DIR of a trained policy")
 
 
 def make_agent(name: str, context: AgentContext) -> Agent:
