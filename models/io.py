@@ -1,9 +1,12 @@
 """Atomic file writes: a temporary file in the destination folder, renamed into place only when
-complete, so an interrupted or failing write never leaves a half-written file behind."""
+complete, so an interrupted or failing write never leaves a half-written file behind; and an
+exclusive lock on an output folder, so two runs never write into it at once."""
 
 from __future__ import annotations
 
+import fcntl
 import os
+import socket
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -35,3 +38,35 @@ def write_atomic(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically."""
     with atomic_path(path) as temporary:
         temporary.write_bytes(data)
+
+
+LOCK_NAME = ".lock"
+"""The lock file an output folder's writer holds (:func:`exclusive_lock`)."""
+
+
+class FolderLockedError(ValueError):
+    """Another run holds the lock of an output folder."""
+
+
+@contextmanager
+def exclusive_lock(path: str | os.PathLike) -> Iterator[Path]:
+    """Hold an exclusive, non-blocking ``flock`` on ``path`` (created if missing) for the block.
+
+    A second holder fails at once with :class:`FolderLockedError` naming the first (host and
+    pid are written into the file). The kernel drops the lock when its process ends, however it
+    ends, so an interrupted run leaves no stale lock behind and a rerun resumes at once."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "unknown"
+            raise FolderLockedError(f"{path.parent} is being written by another run ({holder}, lock {path}); "
+                                    "wait for it or choose another --out") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"host {socket.gethostname()} pid {os.getpid()}\n".encode(), 0)
+        yield path
+    finally:
+        os.close(fd)  # releases the lock

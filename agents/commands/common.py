@@ -38,3 +38,19 @@ def source_table(args: argparse.Namespace):
 def add_cnn_dir(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cnn", type=Path, default=DEFAULT_CNN_DIR,
                         help=f"folder holding cnn.pt (default: {DEFAULT_CNN_DIR.relative_to(RUNS_DIR.parent)})")
+
+
+def add_executor(parser: argparse.ArgumentParser) -> None:
+    """``--executor local|ray`` and ``--ray-address`` (agents/executors.py) of the long commands."""
+    parser.add_argument("--executor", choices=("local", "ray"), default="local",
+                        help="run the tasks in this process (default) or on Ray")
+    parser.add_argument("--ray-address", default=None, metavar="ADDR",
+                        help="with --executor ray: cluster to join (auto: the one running on this machine; "
+                             "HOST:PORT or ray://HOST:PORT); default: start a local Ray with this machine's cores")
+
+
+def make_executor(args: argparse.Namespace):
+    """The executor the flags of :func:`add_executor` ask for (a context manager)."""
+    from agents.executors import ExecutorSpec, make_executor as make  # local: --help stays fast
+
+    return make(ExecutorSpec(args.executor, address=args.ray_address))

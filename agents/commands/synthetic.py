@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from agents.commands.common import add_executor, make_executor
 from agents.simdata.synthetic import SyntheticConfig, generate
 
 
@@ -16,12 +17,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--frames", type=int, default=defaults.frames, help="looks per sequence over 360 degrees")
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--out", type=Path, required=True, help="dataset folder (an interrupted run resumes here)")
+    add_executor(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     config = SyntheticConfig(per_object=args.per_object, frames=args.frames, seed=args.seed)
-    out_dir = generate(config, args.out)
+    with make_executor(args) as executor:
+        out_dir = generate(config, args.out, executor=executor)
     print(f"synthetic dataset {config.config_hash}: {out_dir} "
           f"({len(config.objects) * config.per_object} sequences x {config.frames} frames; manifest.json)")
     return 0

@@ -9,10 +9,12 @@ turntable or on the seafloor) and gets a two-letter tag (``aa``, ``ab``, ...) af
 
 Determinism and resumption: draw d of object o is drawn from ``default_rng([seed, o, d])`` and the
 speckle and crop jitter of its frame i from ``default_rng([seed, o, d, i])``, so a frame's pixels do
-not depend on what was rendered before it. An interrupted run is resumed by running it again: the
-frames already on disk are skipped, every image is written to a temporary file and renamed into
-place (never a half-written PNG), and ``manifest.json`` (the config, its hash, every draw's
-parameters, ``complete``) refuses a folder made with another config.
+not depend on what was rendered before it, nor on which worker rendered it: a set made in one
+process and one made on N Ray workers are byte-identical. An interrupted run is resumed by
+running it again: the frames already on disk are skipped, every image is written to a temporary
+file and renamed into place (never a half-written PNG), ``manifest.json`` (the config, its hash,
+every draw's parameters, ``complete``) refuses a folder made with another config, and
+``.lock`` keeps a second run out of a folder while one is writing it.
 """
 
 from __future__ import annotations
@@ -25,9 +27,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
-
-from models.io import write_atomic
+from agents.executors import Executor, LocalExecutor
+from models.io import LOCK_NAME, exclusive_lock, write_atomic
 from sim.catalogue import DEBRIS_NAMES, debris_spec
 from sim.scene import SonarScene, TargetLayout
 from sim.view_source import CropSpec, SimTarget, SimViewSource
@@ -225,32 +226,65 @@ def read_manifest(out_dir: Path) -> dict | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
-def generate(config: SyntheticConfig, out_dir: Path, progress: bool = True) -> Path:
+def _missing_frames(config: SyntheticConfig, out_dir: Path, draw: SceneDraw) -> list[int]:
+    return [i for i in range(config.frames) if not frame_path(out_dir, draw, i).is_file()]
+
+
+def render_sequence(shared: tuple[SyntheticConfig, str], key: tuple[int, int]) -> int:
+    """The task of one sequence (executor seam): render the frames of draw ``key = (object, draw)``
+    that are not on disk yet, each written atomically; returns how many it wrote.
+
+    Idempotent, and its pixels depend only on the config and ``key`` (never on the worker), so a
+    task that is retried after its worker died, or run twice, writes the same bytes."""
+    config, out_dir = shared
+    out_dir = Path(out_dir)
+    o, d = key
+    draw = sample_draw(config, o, d)
+    missing = _missing_frames(config, out_dir, draw)
+    if missing:
+        source, target = draw_view_source(config, draw)
+        for index in missing:
+            view = source.view(target, 360.0 * index / config.frames, np.random.default_rng([config.seed, o, d, index]))
+            write_atomic(frame_path(out_dir, draw, index), _png(view.image))
+    return len(missing)
+
+
+def _remove_partial_files(out_dir: Path) -> None:
+    """Temporary files of writes that never finished (a worker killed mid-write)."""
+    for partial in out_dir.glob("*/.*.tmp"):
+        partial.unlink(missing_ok=True)
+
+
+def generate(config: SyntheticConfig, out_dir: Path, progress: bool = True, executor: Executor | None = None) -> Path:
     """Render (or finish rendering) the dataset into `out_dir`; returns `out_dir`.
 
-    Raises ValueError when `out_dir` holds a manifest of another config.
+    One task per sequence (:func:`render_sequence`) on ``executor`` (default: this process).
+    The run holds ``out_dir/.lock`` (`models.io.exclusive_lock`) throughout, so a second run
+    into the same folder fails at once instead of mixing its outputs with this one's.
+
+    Raises ValueError when `out_dir` holds a manifest of another config or another run holds it.
     """
     out_dir = Path(out_dir)
-    existing = read_manifest(out_dir)
-    if existing is not None and existing["config_hash"] != config.config_hash:
-        raise ValueError(f"{out_dir} holds a synthetic set of another config (hash {existing['config_hash']}, "
-                         f"asked for {config.config_hash}); choose another --out")
-    if existing is not None and existing["complete"]:
-        return out_dir
-    keys = [(o, d) for o in range(len(config.objects)) for d in range(config.per_object)]
-    draws = [sample_draw(config, o, d) for o, d in keys]
-    write_atomic(out_dir / MANIFEST_NAME, json.dumps(_manifest(config, draws, False), indent=2).encode())
-    total = len(draws) * config.frames
-    with tqdm(total=total, desc="synthetic frames", disable=not progress) as bar:
-        for (o, d), draw in zip(keys, draws):
-            missing = [i for i in range(config.frames) if not frame_path(out_dir, draw, i).is_file()]
-            bar.update(config.frames - len(missing))
-            if not missing:
-                continue
-            source, target = draw_view_source(config, draw)
-            for index in missing:
-                view = source.view(target, 360.0 * index / config.frames, np.random.default_rng([config.seed, o, d, index]))
-                write_atomic(frame_path(out_dir, draw, index), _png(view.image))
-                bar.update(1)
-    write_atomic(out_dir / MANIFEST_NAME, json.dumps(_manifest(config, draws, True), indent=2).encode())
+    with exclusive_lock(out_dir / LOCK_NAME):
+        existing = read_manifest(out_dir)
+        if existing is not None and existing["config_hash"] != config.config_hash:
+            raise ValueError(f"{out_dir} holds a synthetic set of another config (hash {existing['config_hash']}, "
+                             f"asked for {config.config_hash}); choose another --out")
+        if existing is not None and existing["complete"]:
+            return out_dir
+        _remove_partial_files(out_dir)
+        keys = [(o, d) for o in range(len(config.objects)) for d in range(config.per_object)]
+        draws = [sample_draw(config, o, d) for o, d in keys]
+        write_atomic(out_dir / MANIFEST_NAME, json.dumps(_manifest(config, draws, False), indent=2).encode())
+        left = [len(_missing_frames(config, out_dir, draw)) for draw in draws]
+        tasks = [key for key, n in zip(keys, left) if n]
+        executor = executor or LocalExecutor()
+        executor.map(render_sequence, tasks, shared=(config, str(out_dir)), desc="synthetic frames",
+                     weights=[n for n in left if n], unit="frame", initial=len(draws) * config.frames - sum(left),
+                     progress=progress)
+        _remove_partial_files(out_dir)
+        still = sum(len(_missing_frames(config, out_dir, draw)) for draw in draws)
+        if still:
+            raise RuntimeError(f"{still} frames of {out_dir} were not written; rerun to finish the set")
+        write_atomic(out_dir / MANIFEST_NAME, json.dumps(_manifest(config, draws, True), indent=2).encode())
     return out_dir
