@@ -137,7 +137,8 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
                             "start one with `ray start --head` or check --ray-address") from None
 
 
-def _call(fn, shared, task):
+def run_task(fn, shared, task):
+    """The Ray task: ``fn(shared, task)`` (worker processes show it as ``ray::run_task``)."""
     return fn(shared, task)
 
 
@@ -166,7 +167,7 @@ class RayExecutor(Executor):
             self._owns = True
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.workers = min(spec.workers, cpus) if spec.workers else cpus
-        self._remote = ray.remote(num_cpus=1, max_retries=TASK_RETRIES)(_call)
+        self._remote = ray.remote(num_cpus=1, max_retries=TASK_RETRIES)(run_task)
 
     def map(self, fn, tasks, shared=None, *, desc="tasks", weights=None, unit="task", initial=0, progress=True):
         ray = self._ray
