@@ -27,9 +27,7 @@ Ray is imported only when a :class:`RayExecutor` starts.
 from __future__ import annotations
 
 import dataclasses
-import os
 import socket
-import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -163,7 +161,9 @@ class RayExecutor(Executor):
                 else:
                     ray.init(address=spec.address, log_to_driver=True)
             except ConnectionError as error:
-                raise ExecutorError(f"cannot join the Ray cluster at {spec.address}: {error}") from None
+                raise ExecutorError(f"cannot join the Ray cluster at {spec.address}: {error} (a cluster with token "
+                                    "authentication also needs RAY_AUTH_MODE=token and its token in "
+                                    "~/.ray/auth_token or $RAY_AUTH_TOKEN)") from None
             self._owns = True
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.workers = min(spec.workers, cpus) if spec.workers else cpus
@@ -203,15 +203,3 @@ def make_executor(spec: ExecutorSpec | None = None) -> Executor:
     """The executor of ``spec`` (default: local)."""
     spec = spec or ExecutorSpec()
     return RayExecutor(spec) if spec.kind == "ray" else LocalExecutor()
-
-
-def worker_cpu_count() -> int:
-    """CPUs of this machine (the default size of a local Ray)."""
-    return os.cpu_count() or 1
-
-
-def timed(fn: Callable[[], Any]) -> tuple[Any, float]:
-    """``(fn(), seconds)``."""
-    start = time.perf_counter()
-    value = fn()
-    return value, time.perf_counter() - start

@@ -21,6 +21,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
+    parser = bench_subparsers.add_parser("scale", help="make-synthetic frames/s: one process, Ray on 1 and 2 workers")
+    parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the figures here")
+    parser.add_argument("--per-object", type=int, default=1, help="scene draws (tasks) per object")
+    parser.add_argument("--frames", type=int, default=48, help="looks per sequence (frames per task)")
+    parser.add_argument("--ray-address", default=None, metavar="ADDR",
+                        help="Ray cluster to use (default: start a local Ray of 2 CPUs)")
+    parser.set_defaults(func=run_bench)
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    import json
+
+    from agents.simdata.scale_bench import bench_scale
+    from models.io import write_atomic
+
+    figures = bench_scale(SyntheticConfig(per_object=args.per_object, frames=args.frames), args.ray_address)
+    text = json.dumps(figures, indent=2)
+    print(text)
+    if args.json is not None:
+        write_atomic(args.json, (text + "\n").encode())
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     config = SyntheticConfig(per_object=args.per_object, frames=args.frames, seed=args.seed)
     with make_executor(args) as executor:
