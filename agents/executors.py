@@ -157,7 +157,8 @@ class RayExecutor(Executor):
                 _check_reachable(spec.address)
             try:
                 if spec.address is None:
-                    ray.init(num_cpus=spec.num_cpus, include_dashboard=False, log_to_driver=True)
+                    # "local": a new Ray of our own, even if another runs on this machine
+                    ray.init(address="local", num_cpus=spec.num_cpus, include_dashboard=False, log_to_driver=True)
                 else:
                     ray.init(address=spec.address, log_to_driver=True)
             except ConnectionError as error:

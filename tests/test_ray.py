@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 
 ray = pytest.importorskip("ray")  # a pinned dependency: present wherever `make setup` ran
 psutil = pytest.importorskip("psutil")
+
+from dataclasses import replace  # noqa: E402
 
 from agents.executors import ExecutorError, ExecutorSpec, RayExecutor, make_executor  # noqa: E402
 from agents.simdata.synthetic import SyntheticConfig, generate, read_manifest  # noqa: E402
@@ -34,7 +38,7 @@ def test_unreachable_ray_address_is_one_clear_error():
 
 @pytest.fixture(scope="module")
 def local_ray():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     # Workers import the library, not the tests: ship this module's task functions by value.
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
     yield
@@ -93,3 +97,37 @@ def test_a_worker_killed_mid_task_is_retried_and_the_set_equals_an_uninterrupted
     assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
     assert read_manifest(out)["complete"]
     assert _files(out) == _files(tmp_path / "reference")
+
+
+TIMINGS = ("decision_ms_median", "step_ms_median", "episode_ms_median")
+"""The only fields of report.json measured in the run (everything else must match)."""
+
+
+def _without_timings(report: dict) -> dict:
+    report = json.loads(json.dumps(report))
+    for condition in report["conditions"].values():
+        for metrics in condition["agents"].values():
+            for key in TIMINGS:
+                metrics.pop(key)
+    report["protocol"]["config"].pop("out_dir")
+    return report
+
+
+def test_evaluate_sharded_over_ray_workers_gives_the_local_report(tmp_path, local_ray):
+    from agents.evaluation.evaluate import EvaluateConfig, evaluate
+    from agents.training.config import TrainConfig
+    from agents.training.ppo import train_policy
+    from tests.fixtures import synthetic_look_table
+
+    table = synthetic_look_table(np.random.default_rng(2), num_classes=4, sequences_per_class=2)
+    policy = train_policy(TrainConfig(out_dir=tmp_path / "proposed", timesteps=128, n_envs=2, n_steps=64,
+                                      batch_size=64, n_epochs=1, checkpoint_every=128, bench_steps=100), table=table)
+    base = EvaluateConfig(agents=("proposed", "greedy_eig", "random", "sweep"), episodes=60, seed=4,
+                          policy_dirs=(("proposed", policy),), live_timing_episodes=0, warmup_episodes=2,
+                          episodes_per_task=25)
+    local = evaluate(replace(base, out_dir=tmp_path / "local"), table=table)
+    with make_executor(ExecutorSpec("ray")) as executor:
+        sharded = evaluate(replace(base, out_dir=tmp_path / "ray"), table=table, executor=executor)
+    on_disk = json.loads((tmp_path / "ray" / "report.json").read_text())
+    assert _without_timings(on_disk) == _without_timings(sharded) == _without_timings(local)
+    assert local["conditions"]["clean"]["agents"]["proposed"]["episodes"] == 60

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from agents.commands.common import add_cnn_dir, add_data_dir, add_source, source_table
+from agents.commands.common import add_cnn_dir, add_data_dir, add_executor, add_source, make_executor, source_table
 from agents.evaluation.evaluate import CONDITIONS, EvaluateConfig, evaluate
 
 
@@ -55,6 +55,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="write rerun recordings here: CONDITION_AGENT_epNNNN_CLASS_correct|wrong.rrd")
     parser.add_argument("--rerun-episodes", type=int, default=d.rerun_episodes, metavar="K",
                         help="episodes recorded per agent and condition with --rerun-dir")
+    add_executor(parser)
     parser.set_defaults(func=run)
 
 
@@ -66,7 +67,9 @@ def run(args: argparse.Namespace) -> int:
         pomcp_budgets=args.pomcp_budgets, stop_confidences=args.stop_confidences,
         live_timing_episodes=args.live_timing_episodes, rerun_dir=args.rerun_dir,
         rerun_episodes=args.rerun_episodes, source=args.source)
-    evaluate(config, table=source_table(args))
+    table = source_table(args)
+    with make_executor(args) as executor:
+        evaluate(config, table=table, executor=executor)
     print((Path(args.out) / "report.md").read_text())
     print(f"report: {Path(args.out) / 'report.json'}, {Path(args.out) / 'report.md'} and plots in {args.out}")
     return 0

@@ -29,9 +29,9 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from models.protocol import CONDITIONS, VIEWPOINT_RADIUS_M
+from agents.executors import Executor, LocalExecutor
 from agents.env import ActiveFLSEnv, EpisodeSpec, RewardWeights
 from agents.episode import EpisodeRecord, play_episode
 from agents.evaluation.metrics import EpisodeLog, summarize
@@ -95,10 +95,15 @@ class EvaluateConfig:
     every agent and condition, one .rrd each (None: no recordings)."""
     rerun_episodes: int = 1
     """Episodes recorded per agent and condition when ``rerun_dir`` is given."""
+    episodes_per_task: int = 250
+    """Episodes of one agent per executor task (the results do not depend on it: every episode
+    carries its own seed)."""
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise ValueError("episodes must be positive")
+        if self.episodes_per_task < 1:
+            raise ValueError("episodes_per_task must be positive")
         if self.rerun_episodes < 0:
             raise ValueError("rerun_episodes must be >= 0")
         unknown = set(self.conditions) - set(CONDITIONS)
@@ -203,28 +208,42 @@ def _pick_trajectories(logs: list[EpisodeLog]) -> list[tuple[str, EpisodeLog]]:
     return [("confident episode", confident), ("ambiguous episode", ambiguous)]
 
 
-def _timed_runs(env: ActiveFLSEnv, agent: Agent, episodes: list[tuple[EpisodeSpec, int]], warmup: int,
-                progress: str | None = None) -> list[EpisodeRecord]:
+def _timed_runs(env: ActiveFLSEnv, agent: Agent, episodes: list[tuple[EpisodeSpec, int]],
+                warmup: int) -> list[EpisodeRecord]:
     """Play ``warmup`` untimed episodes, then every episode of ``episodes``."""
     for spec, seed in episodes[:warmup]:
         play_episode(env, agent, spec, seed)
-    if progress is not None:
-        episodes = tqdm(episodes, desc=progress, leave=False)
     return [play_episode(env, agent, spec, seed) for spec, seed in episodes]
 
 
-def _evaluate_agent(config: EvaluateConfig, table: LookTable, agent: Agent, episodes: list[tuple[EpisodeSpec, int]],
-                    live: LiveLookSource | None, progress: str) -> tuple[list[EpisodeLog], list[float], list[float]]:
-    """Accuracy logs from the table run; step and episode times from the live run when there is one."""
+def _play_shard(shared: tuple[EvaluateConfig, LookTable], task: tuple[str, list[tuple[EpisodeSpec, int]]]
+                ) -> tuple[list[EpisodeLog], list[float], list[float]]:
+    """The task of one shard (executor seam): agent ``name`` on the given episodes from the table,
+    after ``warmup_episodes`` untimed ones; its logs, step and episode times. Every episode is
+    seeded by its own seed, so a shard's logs do not depend on which worker plays it or on the
+    other shards."""
+    config, table = shared
+    name, episodes = task
+    set_torch_threads(1)
+    agent = make_agent(name, replace(_context(config, table), policy_dir=config.policy_dir(name)))
     env = ActiveFLSEnv(table, partition="test", radius_m=config.radius_m, reward=config.reward, **agent.env_options)
-    records = _timed_runs(env, agent, episodes, config.warmup_episodes, progress)
-    timed = records
-    if live is not None:
-        live_env = ActiveFLSEnv(table, partition="test", radius_m=config.radius_m, reward=config.reward,
-                                look_source=live, **agent.env_options)
-        timed = _timed_runs(live_env, agent, episodes[:config.live_timing_episodes], config.warmup_episodes)
-    step_ms = [ms for record in timed for ms in record.step_ms]
-    return [record.log() for record in records], step_ms, [record.episode_ms for record in timed]
+    records = _timed_runs(env, agent, episodes, config.warmup_episodes)
+    return ([record.log() for record in records], [ms for record in records for ms in record.step_ms],
+            [record.episode_ms for record in records])
+
+
+def _live_times(config: EvaluateConfig, table: LookTable, agent: Agent, episodes: list[tuple[EpisodeSpec, int]],
+                live: LiveLookSource) -> tuple[list[float], list[float]]:
+    """Step and episode times of the first ``live_timing_episodes`` episodes, looks run live."""
+    live_env = ActiveFLSEnv(table, partition="test", radius_m=config.radius_m, reward=config.reward,
+                            look_source=live, **agent.env_options)
+    timed = _timed_runs(live_env, agent, episodes[:config.live_timing_episodes], config.warmup_episodes)
+    return [ms for record in timed for ms in record.step_ms], [record.episode_ms for record in timed]
+
+
+def _context(config: EvaluateConfig, table: LookTable) -> AgentContext:
+    return AgentContext(table=table, radius_m=config.radius_m, reward=config.reward,
+                        stop_confidence=config.stop_confidence)
 
 
 def _protocol(config: EvaluateConfig, table: LookTable, agents: dict[str, Agent], timing_source: str) -> dict:
@@ -256,11 +275,14 @@ def _write_outputs(config: EvaluateConfig, report: dict, table: LookTable,
 
 
 def evaluate(config: EvaluateConfig, table: LookTable | None = None,
-             perception: Perceiver | None = None) -> dict:
+             perception: Perceiver | None = None, executor: Executor | None = None) -> dict:
     """Run every agent on the same episodes in each condition; write and return the report.
 
     ``table`` overrides the cached look table of ``config.cnn_dir`` (tests pass a synthetic
     one); ``perception`` overrides loading the checkpoint of ``config.cnn_dir`` for live timing.
+    The table runs are tasks of ``episodes_per_task`` episodes of one agent (:func:`_play_shard`)
+    on ``executor`` (default: this process; the table goes through Ray's object store once);
+    live timing always runs here, in this process, after them.
     """
     set_torch_threads(1)
     if table is None:
@@ -269,8 +291,7 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
         table = load_or_build_look_table(config.cnn_dir, data_dir=config.data_dir, progress=True)
     if perception is None and config.live_timing_episodes > 0:
         perception = _load_perception(config)
-    context = AgentContext(table=table, radius_m=config.radius_m, reward=config.reward,
-                           stop_confidence=config.stop_confidence)
+    context = _context(config, table)
     agents = {name: make_agent(name, replace(context, policy_dir=config.policy_dir(name)))
               for name in config.all_agents}
     live = LiveLookSource(perception, table) if perception is not None else None
@@ -280,21 +301,35 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
         check_writable_dir(config.rerun_dir)  # fail before the run, not after it
     report = {"protocol": _protocol(config, table, agents, "live" if live is not None else "table"),
               "conditions": {}}
-    trajectory_agent = config.trajectory_agent if config.trajectory_agent in agents else next(iter(agents))
-    trajectory = None
+    episodes = {}
     for c_index, condition in enumerate(config.conditions):
         specs = draw_episodes(table, config.episodes, CONDITIONS[condition],
                               np.random.default_rng([config.seed, c_index]))
         seeds = [int(s) for s in np.random.default_rng([config.seed, c_index, 1]).integers(2**31, size=len(specs))]
+        episodes[condition] = list(zip(specs, seeds))
+    size = config.episodes_per_task
+    keys = [(condition, name, start) for condition in config.conditions for name in agents
+            for start in range(0, config.episodes, size)]
+    tasks = [(name, episodes[condition][start:start + size]) for condition, name, start in keys]
+    shards = (executor or LocalExecutor()).map(_play_shard, tasks, shared=(config, table), desc="evaluate",
+                                               weights=[len(e) for _, e in tasks], unit="episode")
+    trajectory_agent = config.trajectory_agent if config.trajectory_agent in agents else next(iter(agents))
+    trajectory = None
+    for condition in config.conditions:
         results = {}
         for name, agent in agents.items():
-            logs, step_ms, episode_ms = _evaluate_agent(config, table, agent, list(zip(specs, seeds)), live,
-                                                        f"{condition} {name}")
+            mine = [shard for key, shard in zip(keys, shards) if key[:2] == (condition, name)]
+            logs = [log for shard in mine for log in shard[0]]
+            step_ms = [ms for shard in mine for ms in shard[1]]
+            episode_ms = [ms for shard in mine for ms in shard[2]]
+            if live is not None:
+                step_ms, episode_ms = _live_times(config, table, agent, episodes[condition], live)
             results[name] = summarize(logs, step_ms, episode_ms, report["protocol"]["timing_source"])
             if config.rerun_dir is not None:
                 env = ActiveFLSEnv(table, partition="test", radius_m=config.radius_m, reward=config.reward,
                                    **agent.env_options)
-                _record_episodes(config, condition, name, env, agent, table, specs, seeds)
+                specs, seeds = zip(*episodes[condition])
+                _record_episodes(config, condition, name, env, agent, table, list(specs), list(seeds))
             if condition == "clean" and name == trajectory_agent:
                 trajectory = (name, logs)
         report["conditions"][condition] = {"agents": results}
