@@ -131,3 +131,29 @@ def test_evaluate_sharded_over_ray_workers_gives_the_local_report(tmp_path, loca
     on_disk = json.loads((tmp_path / "ray" / "report.json").read_text())
     assert _without_timings(on_disk) == _without_timings(sharded) == _without_timings(local)
     assert local["conditions"]["clean"]["agents"]["proposed"]["episodes"] == 60
+
+
+def test_policies_trained_as_ray_tasks_equal_the_local_ones(tmp_path, local_ray):
+    import torch
+    from sb3_contrib import MaskablePPO
+
+    from agents.training.config import TrainConfig
+    from agents.training.ppo import train_policies
+    from tests.fixtures import synthetic_look_table
+
+    table = synthetic_look_table(np.random.default_rng(2), num_classes=4, sequences_per_class=2)
+    base = TrainConfig(timesteps=128, n_envs=2, n_steps=64, batch_size=64, n_epochs=1, checkpoint_every=128,
+                       bench_steps=50)
+
+    def configs(root):
+        return [replace(base, seed=seed, out_dir=root / f"seed{seed}") for seed in (0, 1)]
+
+    local = train_policies(configs(tmp_path / "local"), table=table)
+    with make_executor(ExecutorSpec("ray")) as executor:
+        remote = train_policies(configs(tmp_path / "ray"), table=table, executor=executor)
+    params = [[MaskablePPO.load(folder / "policy.zip", device="cpu").policy.state_dict() for folder in run]
+              for run in (local, remote)]
+    for mine, theirs in zip(*params):
+        assert mine.keys() == theirs.keys()
+        assert all(torch.equal(mine[key], theirs[key]) for key in mine)
+    assert not all(torch.equal(params[0][0][key], params[0][1][key]) for key in params[0][0])  # seeds differ

@@ -5,13 +5,14 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 
-from agents.commands.common import add_cnn_dir, add_data_dir, add_source, source_table
+from agents.commands.common import add_cnn_dir, add_data_dir, add_executor, add_source, make_executor, source_table
 from models.paths import DEFAULT_POLICY_ROOT, POLICY_CONFIG_NAME
 from agents.training.config import PPO_AGENTS, TrainConfig
-from agents.training.ppo import make_env, measure_env_steps_per_s, train_policy
+from agents.training.ppo import make_env, measure_env_steps_per_s, train_policies, train_policy
 from models.paths import RUNS_DIR
 
 
@@ -28,13 +29,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_source(parser)
     parser.add_argument("--timesteps", type=int, default=defaults.timesteps, help="total env steps")
     parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--seeds", type=_seeds, default=None, metavar="S,S,...",
+                        help="train one policy per seed, as one task each, into OUT/seedS (see --executor)")
     parser.add_argument("--perturbed", action="store_true",
                         help="mix perturbed episodes (occlusion + jitter draws) into training, half of them")
     parser.add_argument("--no-orientation", action="store_true", help="ablation: drop the cos/sin aspect features")
     parser.add_argument("--no-info-reward", action="store_true", help="ablation: drop the entropy-reduction reward")
     parser.add_argument("--n-envs", type=int, default=defaults.n_envs)
     parser.add_argument("--checkpoint-every", type=int, default=defaults.checkpoint_every, help="env steps")
+    add_executor(parser)
     parser.set_defaults(func=run)
+
+
+def _seeds(text: str) -> tuple[int, ...]:
+    try:
+        seeds = tuple(int(item) for item in text.split(",") if item)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"{text!r}: {error}") from error
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected distinct comma-separated seeds")
+    return seeds
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,13 +57,22 @@ def run(args: argparse.Namespace) -> int:
         data_dir=args.data_dir, timesteps=args.timesteps, seed=args.seed,
         perturbed_probability=0.5 if args.perturbed else 0.0, orientation_features=not args.no_orientation,
         info_reward=not args.no_info_reward, n_envs=args.n_envs, checkpoint_every=args.checkpoint_every)
-    out_dir = train_policy(config, table=source_table(args))
-    summary = json.loads((out_dir / POLICY_CONFIG_NAME).read_text())
-    ppo_speed = summary["ppo_steps_per_s"]
-    print(f"policy: {out_dir / 'policy.zip'} ({summary['timesteps_done']} steps, run {summary['run_name']})")
-    print(f"env alone: {summary['env_steps_per_s']:.0f} steps/s; PPO training: "
-          f"{'n/a (already trained)' if ppo_speed is None else f'{ppo_speed:.0f} steps/s'}")
-    print(f"curve: {out_dir / 'training_curve.png'}")
+    if args.seeds is None and args.executor == "local":
+        out_dirs = [train_policy(config, table=source_table(args))]
+    else:
+        seeds = args.seeds or (args.seed,)
+        configs = [replace(config, seed=seed, out_dir=Path(config.out_dir) / f"seed{seed}") if args.seeds else config
+                   for seed in seeds]
+        table = source_table(args)
+        with make_executor(args) as executor:
+            out_dirs = train_policies(configs, table=table, executor=executor)
+    for out_dir in out_dirs:
+        summary = json.loads((out_dir / POLICY_CONFIG_NAME).read_text())
+        ppo_speed = summary["ppo_steps_per_s"]
+        print(f"policy: {out_dir / 'policy.zip'} ({summary['timesteps_done']} steps, run {summary['run_name']})")
+        print(f"env alone: {summary['env_steps_per_s']:.0f} steps/s; PPO training: "
+              f"{'n/a (already trained)' if ppo_speed is None else f'{ppo_speed:.0f} steps/s'}")
+        print(f"curve: {out_dir / 'training_curve.png'}")
     return 0
 
 

@@ -27,6 +27,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from agents.env import ActiveFLSEnv
+from agents.executors import Executor, LocalExecutor
 from agents.evaluation.plots import plot_training_curve
 from agents.policies.ppo import LogBeliefFeatures
 from agents.training.config import TrainConfig
@@ -67,16 +68,18 @@ def measure_env_steps_per_s(env: ActiveFLSEnv, steps: int, seed: int) -> float:
 class _TrainingMonitor(BaseCallback):
     """Progress bar, training curve rows and atomic checkpoints."""
 
-    def __init__(self, config: TrainConfig, curve: list[dict]) -> None:
+    def __init__(self, config: TrainConfig, curve: list[dict], progress: bool = True) -> None:
         super().__init__()
         self.config = config
+        self.progress = progress
         self.curve = curve
         self._bar: tqdm | None = None
         self._next_checkpoint = 0
 
     def _on_training_start(self) -> None:
         done = self.model.num_timesteps
-        self._bar = tqdm(total=self.config.timesteps, initial=done, unit="step", desc=f"PPO {self.config.agent}")
+        self._bar = tqdm(total=self.config.timesteps, initial=done, unit="step", desc=f"PPO {self.config.agent}",
+                         disable=not self.progress)
         self._next_checkpoint = (done // self.config.checkpoint_every + 1) * self.config.checkpoint_every
 
     def _on_step(self) -> bool:
@@ -136,7 +139,7 @@ def _check_resumable(config: TrainConfig, summary_path: Path) -> None:
                          "resume with the same settings or choose a new --out")
 
 
-def train_policy(config: TrainConfig, table: LookTable | None = None) -> Path:
+def train_policy(config: TrainConfig, table: LookTable | None = None, progress: bool = True) -> Path:
     """Train (or resume) one PPO policy; returns the policy folder.
 
     ``table`` overrides the look table (tests pass a synthetic one); otherwise the cached table
@@ -186,7 +189,7 @@ def train_policy(config: TrainConfig, table: LookTable | None = None) -> Path:
     remaining = max(config.timesteps - already, 0)
     train_start = time.perf_counter()
     if remaining:
-        model.learn(remaining, callback=_TrainingMonitor(config, curve), reset_num_timesteps=False)
+        model.learn(remaining, callback=_TrainingMonitor(config, curve, progress), reset_num_timesteps=False)
     train_seconds = time.perf_counter() - train_start
     # The final model is also the latest checkpoint, so a longer run resumes from it (not from
     # an earlier checkpoint that would then overwrite policy.zip).
@@ -209,3 +212,24 @@ def train_policy(config: TrainConfig, table: LookTable | None = None) -> Path:
     write_atomic(summary_path, json.dumps(summary, indent=2).encode())
     return out_dir
 
+
+
+def _train_task(table: LookTable, config: TrainConfig) -> str:
+    """The task of one seed (executor seam): train or resume ``config``; its policy folder."""
+    return str(train_policy(config, table=table, progress=False))
+
+
+def train_policies(configs: list[TrainConfig], table: LookTable | None = None,
+                   executor: Executor | None = None) -> list[Path]:
+    """Train (or resume) several policies, one task each (e.g. one per seed), on ``executor``
+    (default: this process, one after another); the look table is loaded once here and goes
+    through Ray's object store once. Each config carries its own seed and folder."""
+    if not configs:
+        return []
+    if table is None:
+        from models.look_table_builder import load_or_build_look_table
+
+        table = load_or_build_look_table(configs[0].cnn_dir, data_dir=configs[0].data_dir, progress=True)
+    done = (executor or LocalExecutor()).map(_train_task, list(configs), shared=table, desc="PPO policies",
+                                             unit="policy")
+    return [Path(folder) for folder in done]
