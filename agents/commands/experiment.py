@@ -9,7 +9,7 @@ import json
 from pathlib import Path
 
 from models.paths import DEFAULT_CNN_DIR
-from agents.commands.common import add_data_dir
+from agents.commands.common import add_data_dir, add_executor, make_executor
 from agents.experiments.sim2real import QUICK, SHOTS, Sim2RealConfig, Sim2RealExperiment
 from models.paths import resolve_data_dir
 
@@ -32,6 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--sim-root", type=Path, default=None,
                         help="where the synthetic sets are rendered (default OUT/synthetic)")
     parser.add_argument("--quick", action="store_true", help="tiny smoke-test budget (meaningless numbers)")
+    add_executor(parser)
     parser.set_defaults(func=run)
 
 
@@ -47,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
     config = dataclasses.replace(config, **overrides)
     experiment = Sim2RealExperiment(config, args.out, resolve_data_dir(args.data_dir),
                                     args.sim_root or Path(args.out) / "synthetic", real_cnn_dir=args.real_cnn)
-    summary = experiment.run()
+    with make_executor(args) as executor:
+        summary = experiment.run(executor)
     print(json.dumps({"arms": summary["arms"], "chance": summary["chance"]}, indent=2))
     if summary["active"] is not None:
         for name, agents in summary["active"]["results"].items():

@@ -33,8 +33,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
+from agents.executors import Executor, LocalExecutor
 from agents.simdata.synthetic import SyntheticConfig, generate
 from agents.evaluation.plots import plot_sim2real
 from models.paths import cnn_checkpoint
@@ -165,9 +165,10 @@ class Sim2RealExperiment:
             self._test_views = [preprocess(self._real.images[i]) for i in test]
         return self._real
 
-    def sim(self) -> FrameSet:
+    def sim(self, executor: Executor | None = None) -> FrameSet:
         if self._sim is None:
-            generate(self.config.synthetic, self.sim_dir(self.config.synthetic), progress=self.progress)
+            generate(self.config.synthetic, self.sim_dir(self.config.synthetic), progress=self.progress,
+                     executor=executor)
             dataset = self._open(self.sim_dir(self.config.synthetic))
             self.real()
             if dataset.class_names != self._class_names:
@@ -310,12 +311,21 @@ class Sim2RealExperiment:
 
     # ----- everything ---------------------------------------------------------------------------
 
-    def run(self) -> dict:
+    def run(self, executor: Executor | None = None) -> dict:
+        """Every arm, k and seed as one task (:func:`_arm_task`) on ``executor`` (default: this
+        process): the sim CNNs first (sim_pretrained starts from them), then the rest. The
+        experiment, with its real and synthetic frames loaded here, is the tasks' shared input
+        (through Ray's object store once); each fit is seeded by its arm, k and seed alone."""
         cfg = self.config
         set_torch_threads(cfg.cnn.threads)
-        jobs = [("sim_only", None, s) for s in range(cfg.seeds)]
-        jobs += [(arm, k, s) for s in range(cfg.seeds) for k in cfg.shots for arm in ("real_only", "sim_pretrained")]
-        results = [self.run_arm(arm, k, s) for arm, k, s in tqdm(jobs, desc="sim2real arms", disable=not self.progress)]
+        executor = executor or LocalExecutor()
+        self.real()
+        self.sim(executor)
+        sim_jobs = [("sim_only", None, s) for s in range(cfg.seeds)]
+        jobs = [(arm, k, s) for s in range(cfg.seeds) for k in cfg.shots for arm in ("real_only", "sim_pretrained")]
+        results = []
+        for batch, desc in ((sim_jobs, "sim2real sim CNNs"), (jobs, "sim2real arms")):
+            results += executor.map(_arm_task, batch, shared=self, desc=desc, unit="fit", progress=self.progress)
         self.real()
         summary: dict = {"arms": {"real_only": {}, "sim_pretrained": {}}}
         for arm in ("real_only", "sim_pretrained"):
@@ -331,6 +341,12 @@ class Sim2RealExperiment:
         write_atomic(self.out_dir / "sim2real.json", json.dumps(summary, indent=2).encode())
         plot_sim2real(summary, self.out_dir / "sim2real.png")
         return summary
+
+
+def _arm_task(experiment: Sim2RealExperiment, job: tuple[str, str | None, int]) -> dict:
+    """The task of one arm, k and seed (executor seam): its cached or freshly fitted result."""
+    set_torch_threads(experiment.config.cnn.threads)
+    return experiment.run_arm(*job)
 
 
 def _mean_std(values: list[float]) -> dict:
