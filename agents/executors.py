@@ -27,6 +27,7 @@ Ray is imported only when a :class:`RayExecutor` starts.
 from __future__ import annotations
 
 import dataclasses
+import os
 import socket
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -108,6 +109,7 @@ class LocalExecutor(Executor):
 
 
 def _import_ray():
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # nothing phones home unless asked
     try:
         import ray
     except ImportError as error:
