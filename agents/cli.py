@@ -31,6 +31,7 @@ BENCH_TARGETS = {
     "perception": ("agents.commands.perception_bench", "CNN forward pass, orientation, belief update"),
     "env": ("agents.commands.train_policy", "env steps per second (look table, random allowed actions)"),
     "render": ("agents.commands.render", "sonar simulator frames per second (one thread)"),
+    "scale": ("agents.commands.synthetic", "make-synthetic frames/s: one process, Ray on 1 and 2 workers"),
 }
 """``bench`` target -> (module that registers it, one-line help)."""
 

@@ -38,6 +38,22 @@ def add_cnn_dir(parser: argparse.ArgumentParser) -> None:
                         help="folder holding the trained CNN (cnn.pt) and its cached look tables")
 
 
+def add_executor(parser: argparse.ArgumentParser) -> None:
+    """``--executor local|ray`` and ``--ray-address`` (agents/executors.py) of the long commands."""
+    parser.add_argument("--executor", choices=("local", "ray"), default="local",
+                        help="run the tasks in this process, or on Ray")
+    parser.add_argument("--ray-address", default=None, metavar="ADDR",
+                        help="with --executor ray: cluster to join (auto: the one running on this machine; "
+                             "HOST:PORT or ray://HOST:PORT); None: start a local Ray with this machine's cores")
+
+
+def make_executor(args: argparse.Namespace):
+    """The executor the flags of :func:`add_executor` ask for (a context manager)."""
+    from agents.executors import ExecutorSpec, make_executor as make  # local: --help stays fast
+
+    return make(ExecutorSpec(args.executor, address=args.ray_address))
+
+
 def number(kind: type = float, low: float | None = None, high: float | None = None, *,
            low_open: bool = False, high_open: bool = False):
     """argparse ``type``: a finite ``kind`` (int or float) in the given range; the message states

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from agents.commands.common import COUNT, SEED, add_cnn_dir, add_data_dir, add_source, number, source_table
+from agents.commands.common import (COUNT, SEED, add_cnn_dir, add_data_dir, add_executor, add_source, make_executor,
+                                    number, source_table)
 from agents.evaluation.config import EvaluateConfig
 from models.protocol import CONDITIONS
 
@@ -58,6 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="write rerun recordings here: CONDITION_AGENT_epNNNN_CLASS_correct|wrong.rrd")
     parser.add_argument("--rerun-episodes", type=number(int, 0), default=d.rerun_episodes, metavar="K",
                         help="episodes recorded per agent and condition with --rerun-dir")
+    add_executor(parser)
     parser.set_defaults(func=run)
 
 
@@ -71,7 +73,9 @@ def run(args: argparse.Namespace) -> int:
         pomcp_budgets=args.pomcp_budgets, stop_confidences=args.stop_confidences,
         live_timing_episodes=args.live_timing_episodes, rerun_dir=args.rerun_dir,
         rerun_episodes=args.rerun_episodes, source=args.source)
-    evaluate(config, table=source_table(args))
+    table = source_table(args)
+    with make_executor(args) as executor:
+        evaluate(config, table=table, executor=executor)
     print((Path(args.out) / "report.md").read_text())
     print(f"report: {Path(args.out) / 'report.json'}, {Path(args.out) / 'report.md'} and plots in {args.out}")
     return 0

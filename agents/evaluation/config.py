@@ -62,10 +62,15 @@ class EvaluateConfig:
     every agent and condition, one .rrd each (None: no recordings)."""
     rerun_episodes: int = 1
     """Episodes recorded per agent and condition when ``rerun_dir`` is given."""
+    episodes_per_task: int = 250
+    """Episodes of one agent per executor task (the results do not depend on it: every episode
+    carries its own seed)."""
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise ValueError("episodes must be positive")
+        if self.episodes_per_task < 1:
+            raise ValueError("episodes_per_task must be positive")
         if self.rerun_episodes < 0:
             raise ValueError("rerun_episodes must be >= 0")
         unknown = set(self.conditions) - set(CONDITIONS)
