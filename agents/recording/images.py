@@ -25,6 +25,10 @@ class SonarImages:
     """Ground-truth ``SceneLabel`` per fan pixel (sim only)."""
     cnn_input: np.ndarray | None = None
     """The preprocessed float image the CNN classified (perturbed where the look was)."""
+    crop_box: tuple[int, int, int, int] | None = None
+    """(row_start, row_stop, col_start, col_stop) in ``fan`` of the crop the CNN input came from (sim)."""
+    note: str | None = None
+    """Something the reviewer should know about these images (logged as a warning at the look)."""
 
 
 class ImageSource(Protocol):

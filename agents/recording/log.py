@@ -26,12 +26,17 @@ Entity paths (``docs/rerun.md`` describes each panel)::
     world/uuv/sonar                                        static: the sonar head's mount (offset, tilt)
     world/uuv/sonar/fov                                    static: field of view from SonarConfig
     world/path                                             per look: the arcs travelled so far
-    sonar/polar, sonar/polar/labels                        per look: polar image (+ sim label overlay)
-    sonar/fan, sonar/fan/labels                            per look: fan image (real: the dataset crop)
+    sonar                                                  static: annotation context of the labels
+                                                           (no echo, seafloor, platform, target)
+    sonar/polar, sonar/polar/labels                        per look (sim): polar image and its label per cell
+    sonar/fan, sonar/fan/labels, sonar/fan/crop            per look: fan image (real: the dataset crop;
+                                                           sim: the full fan, its labels, the crop's box)
     sonar/cnn_input                                        per look: the 64x64 image the CNN classified
-    belief, posterior                                      per look: bar charts over the classes
+    belief/bars, posterior/bars                            per look: one labelled bar per class (LineStrips2D)
+    belief/scale, posterior/scale                          static: outline of a bar of probability 1
     metrics/*, reward/*, motion/cumulative_m               per look: scalars
     log/actions                                            per look: the action / the decision (TextLog)
+    log/images                                             a warning where a sim re-render differs from its crop
     episode                                                static: metadata (TextDocument)
 
 Timeline ``step``: look t (0-based) of the episode. Rewards appear at the look they paid for
@@ -61,6 +66,8 @@ _PATH_RGBA = (255, 140, 0, 255)
 _FOV_RGBA = (80, 220, 120, 255)
 _BELIEF_RGBA = (60, 120, 255, 255)
 _POSTERIOR_RGBA = (255, 140, 0, 255)
+_SCALE_RGBA = (140, 140, 140, 255)
+_CROP_RGBA = (80, 220, 120, 255)
 _VIEWPOINT_RGBA = {"unvisited": (150, 150, 150, 255), "visited": (60, 120, 255, 255),
                    "current": (255, 140, 0, 255)}
 _LABEL_RGBA = {SceneLabel.NO_ECHO: (0, 0, 0, 0), SceneLabel.SEAFLOOR: (194, 178, 128, 110),
@@ -82,8 +89,21 @@ class EpisodeMetadata:
     """Trained policy folder (PPO agents)."""
     table_key: str | None = None
 
-def episode_blueprint() -> rrb.Blueprint:
-    """The layout a recording opens with: 3D world and time series left, images, bars and text right."""
+BAR_ROWS_HEIGHT = 60.0
+"""Height of the class-bar panels in their 2D space (bar length 100 = probability 1)."""
+
+
+def episode_blueprint(polar: bool = False) -> rrb.Blueprint:
+    """The layout a recording opens with: 3D world and time series left, images, bars and text right.
+
+    ``polar``: the episode has polar images (sim), so a polar panel sits between the fan and the
+    CNN input; real episodes have none and get no (empty) polar panel.
+    """
+    sonar = [rrb.Spatial2DView(origin="sonar/fan", name="Sonar fan + labels" if polar else "Sonar crop")]
+    if polar:
+        sonar.append(rrb.Spatial2DView(origin="sonar/polar", name="Sonar polar + labels"))
+    sonar.append(rrb.Spatial2DView(origin="sonar/cnn_input", name="CNN input"))
+    bounds = rrb.VisualBounds2D(x_range=[-1.0, 101.0], y_range=[-1.0, BAR_ROWS_HEIGHT + 1.0])
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
@@ -96,14 +116,10 @@ def episode_blueprint() -> rrb.Blueprint:
                 row_shares=[3, 2],
             ),
             rrb.Vertical(
+                rrb.Horizontal(*sonar),
                 rrb.Horizontal(
-                    rrb.Spatial2DView(origin="sonar/fan", name="Sonar fan"),
-                    rrb.Spatial2DView(origin="sonar/polar", name="Sonar polar"),
-                    rrb.Spatial2DView(origin="sonar/cnn_input", name="CNN input"),
-                ),
-                rrb.Horizontal(
-                    rrb.BarChartView(origin="belief", name="Belief after the look"),
-                    rrb.BarChartView(origin="posterior", name="CNN posterior of the look"),
+                    rrb.Spatial2DView(origin="belief", name="Belief after the look", visual_bounds=bounds),
+                    rrb.Spatial2DView(origin="posterior", name="CNN posterior of the look", visual_bounds=bounds),
                 ),
                 rrb.Horizontal(
                     rrb.TextLogView(origin="log", name="Actions and decision"),
@@ -115,6 +131,33 @@ def episode_blueprint() -> rrb.Blueprint:
         ),
         collapse_panels=True,
     )
+
+
+def _bar_rows(num_classes: int) -> tuple[np.ndarray, float]:
+    """Centre row of each class's bar and the bar's half height, in the bar panels' 2D space."""
+    pitch = BAR_ROWS_HEIGHT / num_classes
+    return (np.arange(num_classes) + 0.5) * pitch, 0.35 * pitch
+
+
+def _log_bar_scale(stream: rr.RecordingStream, path: str, num_classes: int) -> None:
+    """Static outline of the full-length (probability 1) bar of every class."""
+    rows, half = _bar_rows(num_classes)
+    stream.log(f"{path}/scale", rr.Boxes2D(centers=np.stack([np.full(num_classes, 50.0), rows], axis=-1),
+                                           half_sizes=[(50.0, half)] * num_classes, colors=[_SCALE_RGBA],
+                                           radii=0.15), static=True)
+
+
+def _log_bars(stream: rr.RecordingStream, path: str, distribution: np.ndarray, class_names: Sequence[str],
+              true_label: int, color: tuple[int, int, int, int]) -> None:
+    """One horizontal bar per class, labelled with its name and probability (rerun's BarChart
+    carries no per-bar names, so the bars are drawn as thick labelled line strips)."""
+    values = np.clip(np.asarray(distribution, dtype=np.float64), 0.0, 1.0)
+    rows, half = _bar_rows(len(values))
+    lengths = 100.0 * values
+    labels = [f"{name} {value:.2f}" + (" (true)" if i == true_label else "")
+              for i, (name, value) in enumerate(zip(class_names, values))]
+    strips = [np.array([(0.0, row), (max(length, 0.3), row)]) for row, length in zip(rows, lengths)]
+    stream.log(path, rr.LineStrips2D(strips, radii=half, colors=[color], labels=labels, show_labels=True))
 
 
 def _log_primitives(stream: rr.RecordingStream, path: str, primitives: Primitives) -> None:
@@ -208,7 +251,7 @@ def _metadata_markdown(record: EpisodeRecord, metadata: EpisodeMetadata, table: 
         f"| looks | {len(record.looks)} |",
         f"| path | {record.path_length_m:.2f} m |",
         "",
-        "Bar index -> class (belief and posterior bar charts):",
+        "Classes:",
         "",
         ", ".join(f"{i}: {n}" for i, n in enumerate(names)),
         "",
@@ -230,6 +273,8 @@ def log_episode(stream: rr.RecordingStream, record: EpisodeRecord, table: LookTa
                                               for label in SceneLabel]), static=True)
     if world is not None:
         log_world(stream, world)
+    for path in ("belief", "posterior"):
+        _log_bar_scale(stream, path, len(names))
     visited: set[int] = set()
     path: list[np.ndarray] = []
     previous: int | None = None
@@ -250,8 +295,8 @@ def log_episode(stream: rr.RecordingStream, record: EpisodeRecord, table: LookTa
                                                      colors=[_PATH_RGBA], radii=0.012))
         if images is not None:
             _log_images(stream, images.images(look.sequence_index, look.frame, look.draw))
-        stream.log("belief", rr.BarChart(look.belief, color=_BELIEF_RGBA))
-        stream.log("posterior", rr.BarChart(look.posterior, color=_POSTERIOR_RGBA))
+        _log_bars(stream, "belief/bars", look.belief, names, record.label, _BELIEF_RGBA)
+        _log_bars(stream, "posterior/bars", look.posterior, names, record.label, _POSTERIOR_RGBA)
         stream.log("metrics/entropy_nats", rr.Scalars(look.entropy_nats))
         stream.log("metrics/information_gain_nats", rr.Scalars(look.information_gain_nats))
         stream.log("metrics/confidence", rr.Scalars(float(np.max(look.belief))))
@@ -270,5 +315,12 @@ def _log_images(stream: rr.RecordingStream, images: SonarImages) -> None:
     for path, labels in (("sonar/polar/labels", images.polar_labels), ("sonar/fan/labels", images.fan_labels)):
         if labels is not None:
             stream.log(path, rr.SegmentationImage(np.asarray(labels, dtype=np.uint8), opacity=0.5))
+    if images.crop_box is not None:
+        row_start, row_stop, col_start, col_stop = images.crop_box
+        stream.log("sonar/fan/crop", rr.Boxes2D(mins=[(col_start, row_start)],
+                                                sizes=[(col_stop - col_start, row_stop - row_start)],
+                                                colors=[_CROP_RGBA], labels=["CNN crop"], radii=1.0))
     if images.cnn_input is not None:
         stream.log("sonar/cnn_input", rr.Image(np.asarray(images.cnn_input, dtype=np.float32)))
+    if images.note is not None:
+        stream.log("log/images", rr.TextLog(images.note, level="WARN"))

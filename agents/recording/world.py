@@ -133,11 +133,22 @@ def turntable_world(sequence_id: str, phi_deg: float, radius_m: float, sonar: So
     if placed == PLATFORM_NAME:
         pose = STANDING
     scene = SonarScene(sonar, sonar_tilt_deg=sonar_tilt_deg)
-    physics = scene.target_model(placed, on_platform=True).physics
-    azimuths = viewpoint_azimuths_deg(phi_deg)
+    return scene_world(scene, placed, viewpoint_azimuths_deg(phi_deg), radius_m, pose=pose, on_platform=True,
+                       draw_debris=object_name is not None)
+
+
+def scene_world(scene: SonarScene, object_name: str, azimuths_deg: np.ndarray, distance_m: float, *,
+                pose: str = STANDING, on_platform: bool = True, yaw_deg: float = 0.0,
+                target_offset_m: tuple[float, float] = (0.0, 0.0), sonar_altitude_m: float | None = None,
+                burial_m: float = 0.0, draw_debris: bool = True) -> World:
+    """The world of ``scene`` placed with :meth:`SonarScene.place` at each of ``azimuths_deg``: the
+    target (in its yaw, offset, burial and the scene's object scale), the turntable disc when the
+    target stands on it, and the UUV and sonar head (the scene's tilt) at every viewpoint."""
+    physics = scene.target_model(object_name, on_platform).physics
     uuv_positions, uuv_quats, sonar_positions = [], [], []
-    for azimuth in azimuths:
-        scene.place(placed, float(azimuth), radius_m, 0.0, pose=pose, on_platform=True)
+    for azimuth in azimuths_deg:
+        scene.place(object_name, float(azimuth), distance_m, yaw_deg, pose=pose, on_platform=on_platform,
+                    target_offset_m=target_offset_m, sonar_altitude_m=sonar_altitude_m, burial_m=burial_m)
         uuv_positions.append(physics.data.xpos[physics.uuv_body_id].copy())
         uuv_quats.append(np.roll(physics.data.xquat[physics.uuv_body_id], -1))
         sonar_positions.append(physics.sonar_position)
@@ -148,15 +159,18 @@ def turntable_world(sequence_id: str, phi_deg: float, radius_m: float, sonar: So
     uuv_geoms = np.flatnonzero(np.isin(physics.model.geom_bodyid,
                                        [physics.uuv_body_id, physics.sonar_mount_body_id]))
     world_frame = (np.zeros(3), np.eye(3))
-    debris = geom_primitives(physics, physics.debris_geom_ids(placed), *world_frame) if object_name else None
+    debris = geom_primitives(physics, physics.debris_geom_ids(object_name), *world_frame) if draw_debris else None
     turntable = None
-    if object_name != PLATFORM_NAME:  # the empty-turntable class is the debris itself
+    if on_platform and object_name != PLATFORM_NAME:  # the empty-turntable class is the debris itself
+        turntable = geom_primitives(physics, physics.debris_geom_ids(PLATFORM_NAME), *world_frame)
+    elif object_name == PLATFORM_NAME and not draw_debris:
         turntable = geom_primitives(physics, physics.debris_geom_ids(PLATFORM_NAME), *world_frame)
     return World(debris=debris, turntable=turntable,
                  uuv_hull=geom_primitives(physics, uuv_geoms, uuv_position, uuv_rotation),
                  uuv_positions=np.asarray(uuv_positions), uuv_quaternions_xyzw=np.asarray(uuv_quats),
                  sonar_in_uuv=sonar_in_uuv, sonar_positions=np.asarray(sonar_positions),
-                 viewpoint_azimuths_deg=azimuths, radius_m=float(radius_m), sonar=sonar)
+                 viewpoint_azimuths_deg=np.asarray(azimuths_deg, dtype=float), radius_m=float(distance_m),
+                 sonar=scene.config)
 
 
 def sonar_fov_lines(sonar: SonarConfig, arc_samples: int = 17) -> list[np.ndarray]:
