@@ -32,7 +32,8 @@ Entity paths (``docs/rerun.md`` describes each panel)::
     sonar/fan, sonar/fan/labels, sonar/fan/crop            per look: fan image (real: the dataset crop;
                                                            sim: the full fan, its labels, the crop's box)
     sonar/cnn_input                                        per look: the 64x64 image the CNN classified
-    belief/bars, posterior/bars                            per look: one labelled bar per class (LineStrips2D)
+    belief/bars, posterior/bars                            per look: one bar per class (LineStrips2D)
+    belief/bars/names, posterior/bars/names                per look: class name and probability per bar
     belief/scale, posterior/scale                          static: outline of a bar of probability 1
     metrics/*, reward/*, motion/cumulative_m               per look: scalars
     log/actions                                            per look: the action / the decision (TextLog)
@@ -89,8 +90,14 @@ class EpisodeMetadata:
     """Trained policy folder (PPO agents)."""
     table_key: str | None = None
 
-BAR_ROWS_HEIGHT = 60.0
-"""Height of the class-bar panels in their 2D space (bar length 100 = probability 1)."""
+BAR_ROWS_HEIGHT = 140.0
+"""Height of the class-bar panels in their 2D space (bar length 100 = probability 1; with the names
+left of the bars this is about the shape of those panels in the layout)."""
+BAR_NAME_X = -50.0
+"""Where the class names are centred, left of the bars (which start at 0)."""
+BAR_NAME_RAISE = 6.3
+"""rerun draws a point's label about 12 screen pixels below the point; raised by this much (about
+12 pixels in the default layout at 1600x900) each name sits level with its bar."""
 
 
 def episode_blueprint(polar: bool = False) -> rrb.Blueprint:
@@ -103,7 +110,7 @@ def episode_blueprint(polar: bool = False) -> rrb.Blueprint:
     if polar:
         sonar.append(rrb.Spatial2DView(origin="sonar/polar", name="Sonar polar + labels"))
     sonar.append(rrb.Spatial2DView(origin="sonar/cnn_input", name="CNN input"))
-    bounds = rrb.VisualBounds2D(x_range=[-1.0, 101.0], y_range=[-1.0, BAR_ROWS_HEIGHT + 1.0])
+    bounds = rrb.VisualBounds2D(x_range=[2 * BAR_NAME_X - 1.0, 101.0], y_range=[-1.0, BAR_ROWS_HEIGHT + 1.0])
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
@@ -149,15 +156,17 @@ def _log_bar_scale(stream: rr.RecordingStream, path: str, num_classes: int) -> N
 
 def _log_bars(stream: rr.RecordingStream, path: str, distribution: np.ndarray, class_names: Sequence[str],
               true_label: int, color: tuple[int, int, int, int]) -> None:
-    """One horizontal bar per class, labelled with its name and probability (rerun's BarChart
-    carries no per-bar names, so the bars are drawn as thick labelled line strips)."""
+    """One horizontal bar per class (``path``) and, left of it, the class's name and probability
+    (``path/names``, labels of points too small to see): rerun's BarChart carries no per-bar
+    names, so the bars are thick line strips in a 2D view."""
     values = np.clip(np.asarray(distribution, dtype=np.float64), 0.0, 1.0)
     rows, half = _bar_rows(len(values))
-    lengths = 100.0 * values
+    strips = [np.array([(0.0, row), (max(100.0 * value, 0.3), row)]) for row, value in zip(rows, values)]
+    stream.log(path, rr.LineStrips2D(strips, radii=half, colors=[color]))
     labels = [f"{name} {value:.2f}" + (" (true)" if i == true_label else "")
               for i, (name, value) in enumerate(zip(class_names, values))]
-    strips = [np.array([(0.0, row), (max(length, 0.3), row)]) for row, length in zip(rows, lengths)]
-    stream.log(path, rr.LineStrips2D(strips, radii=half, colors=[color], labels=labels, show_labels=True))
+    stream.log(f"{path}/names", rr.Points2D(np.stack([np.full(len(values), BAR_NAME_X), rows - BAR_NAME_RAISE], axis=-1),
+                                            radii=0.01, colors=[color], labels=labels, show_labels=True))
 
 
 def _log_primitives(stream: rr.RecordingStream, path: str, primitives: Primitives) -> None:
