@@ -2,7 +2,8 @@
 
 The episode is the one ``--seed`` draws under the evaluation protocol (test sectors; with
 ``--perturbed`` every look shows a perturbed draw). ``--rerun FILE.rrd`` writes a rerun recording
-of it (agents.recording; docs/rerun.md says how to open one).
+of it (agents.recording; docs/rerun.md says how to open one): the path must end in ``.rrd`` and may
+replace only an earlier recording, never another file (exit code 2, naming the path).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_source(parser)
     parser.add_argument("--agent", required=True, help="agent name (agents/policies/registry.py)")
     parser.add_argument("--seed", type=SEED, default=0, help="draws the episode and seeds the agent")
-    parser.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd", help="write a rerun recording here")
+    parser.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd", help="write a rerun recording here (must end in .rrd; replaces only a recording)")
     parser.add_argument("--policy", type=Path, default=None, metavar="DIR",
                         help=f"trained policy folder (default for PPO agents: {DEFAULT_POLICY_ROOT}/AGENT)")
     add_cnn_dir(parser)
@@ -39,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
     from agents.policies.registry import POLICY_AGENTS, make_agent
     from agents.policies.base import AgentContext
     from agents.episode import play_episode
-    from agents.recording.files import RecordingWriteError, check_writable_dir, record_episode
+    from agents.recording.files import RecordingWriteError, check_recording_target, check_writable_dir, record_episode
     from agents.recording.images import TurntableImages
     from agents.recording.log import EpisodeMetadata
     from models.look_table_builder import load_or_build_look_table
@@ -47,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
 
     set_torch_threads(1)
     try:
-        if args.rerun is not None:
+        if args.rerun is not None:  # before the long part: a wrong path fails at once
+            check_recording_target(args.rerun)
             check_writable_dir(Path(args.rerun).parent)
         table = source_table(args) or load_or_build_look_table(args.cnn, data_dir=args.data_dir, progress=True)
         base_name = args.agent.partition("@")[0]
