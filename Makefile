@@ -7,9 +7,21 @@ STAMP := $(VENV)/.installed
 SHARED_DATA := ../shared/data/marine-debris-turntable
 DATA_LINK := data/marine-debris-turntable
 
-.PHONY: setup test demo data-link clean
+.PHONY: setup test demo data-link system-packages clean
 
-setup: $(STAMP) data-link
+setup: $(STAMP) data-link system-packages
+
+# The viewer test (tests/test_viewer.py) runs rerun's web viewer in Debian's chromium and reads the
+# screenshot with tesseract; installed with apt-get only when missing (CI and developers are root).
+SYSTEM_TOOLS := /usr/bin/chromium:chromium /usr/bin/tesseract:tesseract-ocr
+system-packages:
+	@missing=""; for tool in $(SYSTEM_TOOLS); do \
+		[ -x "$${tool%%:*}" ] || missing="$$missing $${tool#*:}"; \
+	done; \
+	if [ -n "$$missing" ]; then \
+		echo "installing$$missing (apt-get)"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
+	fi
 
 # torch first and on its own: pip takes the CPU wheel on disk; letting a dependency pull it
 # would fetch a multi-GB CUDA build.
