@@ -7,7 +7,9 @@ global one), and nothing records unless a caller asks. The pieces, in the order 
   :class:`~agents.episode.EpisodeRecord`; it logs nothing.
 - :func:`agents.recording.world.turntable_world` lays out the 3D world of a real turntable episode from the MuJoCo
   scene (``sim``): the object's catalogue geometry on the turntable disc, the UUV and its
-  sonar head placed at each of the 8 viewpoints exactly as the simulator would place them.
+  sonar head placed at each of the 8 viewpoints exactly as the simulator would place them;
+  :meth:`agents.recording.sim.SimScenes.world` lays out a sim episode's own scene draw, and
+  :class:`~agents.recording.sim.SimScenes` gives its looks' full renders (polar, fan, labels).
 - :func:`log_episode` (this module) writes a record into a stream;
   :func:`agents.recording.files.write_recording` saves one into
   an ``.rrd`` file atomically (temporary file in the target folder, then rename) and opens it
