@@ -275,6 +275,14 @@ def test_sim_episode_records_polar_labels_fan_and_its_draws_world(sim_table, tmp
     assert tilt == pytest.approx(draw.tilt_deg, abs=0.5)
     assert (world.turntable is not None) == draw.on_platform
 
+    # what the CLI and evaluate pass (the bare crops) is replaced by the full renders for sim
+    from agents.recording.images import TurntableImages
+
+    cli = tmp_path / "cli.rrd"
+    record_episode(cli, env, agent, spec, 3, EpisodeMetadata(agent="sweep", seed=3, source="sim"),
+                   ARIS_EXPLORER_3000, TurntableImages(sim_table))
+    assert _rows_by_entity(cli)[0].get("/sonar/polar/labels") == looks
+
 
 def _sonar_forward(world) -> np.ndarray:
     from agents.recording.world import rotate
