@@ -20,6 +20,7 @@ import dataclasses
 import os
 import re
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -216,7 +217,7 @@ def screenshot_viewer(rrd: Path, out: Path, accept, timeout_s: float = VIEWER_TI
     with log.open("w") as server_log:
         server = subprocess.Popen([str(RERUN_CLI), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
                                    str(web_port), "--port", str(grpc_port), "--threads", "1", str(rrd)],
-                                  stdout=server_log, stderr=subprocess.STDOUT)
+                                  stdout=server_log, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         url = f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
         with sync_playwright() as driver, tempfile.TemporaryDirectory() as profile:
@@ -246,12 +247,23 @@ def screenshot_viewer(rrd: Path, out: Path, accept, timeout_s: float = VIEWER_TI
             finally:
                 browser.close()
     finally:
-        server.terminate()
+        _stop_group(server)
+
+
+def _stop_group(process: subprocess.Popen) -> None:
+    """Stop ``process`` and its children: ``.venv/bin/rerun`` is a Python launcher whose child, the
+    viewer binary, would outlive a plain terminate. The group is the one it was started in."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
         try:
-            server.wait(timeout=10)
+            os.killpg(process.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            process.wait(timeout=10)
+            break
         except subprocess.TimeoutExpired:
-            server.kill()
-            server.wait()
+            continue
+    process.wait()
 
 
 @pytest.mark.slow
