@@ -31,10 +31,8 @@ torch.save({"format": 1, "payload": RunsCode()}, sys.argv[1])
 """
 
 
-@pytest.fixture(scope="module")
-def ws(tmp_path_factory) -> dict[str, Path]:
-    """Files and folders the bad inputs point at."""
-    root = tmp_path_factory.mktemp("bad_inputs")
+def build_workspace(root: Path) -> dict[str, Path]:
+    """Files and folders the bad inputs point at, under ``root``."""
     paths = {"root": root, "dataset": write_fake_turntable(root / "dataset", frames=8)}
     for name, damage in {
         "malformed": lambda d: (d / "can" / "IMG_0001.png").write_bytes(b""),
@@ -56,6 +54,11 @@ def ws(tmp_path_factory) -> dict[str, Path]:
                    check=True)
     paths["image"] = paths["dataset"] / "can" / "object-sideways-frame-000.png"
     return paths
+
+
+@pytest.fixture(scope="module")
+def ws(tmp_path_factory) -> dict[str, Path]:
+    return build_workspace(tmp_path_factory.mktemp("bad_inputs"))
 
 
 CASES = [

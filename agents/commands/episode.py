@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
 
     from agents.env import ActiveFLSEnv
     from models.threads import set_torch_threads
-    from agents.policies.registry import POLICY_AGENTS, make_agent
+    from agents.policies.registry import POLICY_AGENTS, check_agent_name, make_agent
     from agents.policies.base import AgentContext
     from agents.episode import play_episode
     from agents.recording.files import RecordingWriteError, check_recording_target, check_writable_dir, record_episode
@@ -47,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
     from sonar_render import ARIS_EXPLORER_3000
 
     set_torch_threads(1)
+    check_agent_name(args.agent, () if args.policy is None else (args.agent,))
     try:
         if args.rerun is not None:  # before the long part: a wrong path fails at once
             check_recording_target(args.rerun)
