@@ -27,8 +27,9 @@ import numpy as np
 
 from models.io import write_atomic
 from sim.catalogue import CATALOGUE, DEBRIS_NAMES, POSES, STANDING
-from models.protocol import NUM_VIEWPOINTS, viewpoint_angle_deg
-from sim.scene import SceneLabel, SonarFrame, SonarScene
+from agents.commands.common import COUNT, POSITIVE, SEED, number
+from models.protocol import NUM_VIEWPOINTS, VIEWPOINT_RADIUS_M, viewpoint_angle_deg
+from sim.scene import DEFAULT_SONAR_TILT_DEG, SceneLabel, SonarFrame, SonarScene
 from sonar_render import PRESETS, label_box
 
 GALLERY_VIEWPOINTS = (0, 2, 4, 6)
@@ -40,14 +41,16 @@ BENCH_OBJECT = "can"
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("render", help="render simulated sonar frames (one look, or a gallery)")
     parser.add_argument("--object", choices=DEBRIS_NAMES, default="can", help="catalogue object to render")
-    parser.add_argument("--viewpoint", type=int, default=0, help=f"viewpoint index 0..{NUM_VIEWPOINTS - 1}")
-    parser.add_argument("--distance-m", type=float, default=3.0, help="radius of the viewpoint circle")
-    parser.add_argument("--yaw-deg", type=float, default=0.0, help="the object's yaw")
+    parser.add_argument("--viewpoint", type=number(int, 0, NUM_VIEWPOINTS - 1), default=0, help="viewpoint index")
+    parser.add_argument("--distance-m", type=POSITIVE, default=VIEWPOINT_RADIUS_M,
+                        help="radius of the viewpoint circle (the target must fall in the sonar's range window)")
+    parser.add_argument("--yaw-deg", type=number(float), default=0.0, help="the object's yaw")
     parser.add_argument("--pose", choices=POSES, default=STANDING)
     parser.add_argument("--on-platform", action="store_true", help="stand the object on the turntable disc")
     parser.add_argument("--sonar", choices=sorted(PRESETS), default="aris", help="sonar preset")
-    parser.add_argument("--tilt-deg", type=float, default=20.0, help="downward tilt of the sonar head")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the speckle generator")
+    parser.add_argument("--tilt-deg", type=number(float, 0.0, 90.0, low_open=True, high_open=True),
+                        default=DEFAULT_SONAR_TILT_DEG, help="downward tilt of the sonar head")
+    parser.add_argument("--seed", type=SEED, default=0, help="seed of the speckle generator")
     parser.add_argument("--gallery", action="store_true", help="write gallery.png (sim beside real) instead")
     parser.add_argument("--data-dir", default=None, help="real turntable dataset (for --gallery)")
     parser.add_argument("--out", required=True, type=Path, help="output folder")
@@ -57,9 +60,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     parser = bench_subparsers.add_parser("render", help="sonar simulator frames per second (one thread)")
     parser.add_argument("--json", required=True, type=Path, help="where to write the figures")
-    parser.add_argument("--frames", type=int, default=100, help="timed frames per sonar preset")
-    parser.add_argument("--warmup", type=int, default=10, help="untimed frames first")
-    parser.add_argument("--repeats", type=int, default=5, help="rounds of --frames timed frames (their medians give the spread)")
+    parser.add_argument("--frames", type=COUNT, default=100, help="timed frames per sonar preset")
+    parser.add_argument("--warmup", type=number(int, 0), default=10, help="untimed frames first")
+    parser.add_argument("--repeats", type=COUNT, default=5, help="rounds of --frames timed frames (their medians give the spread)")
     parser.set_defaults(func=run_bench)
 
 
@@ -108,6 +111,10 @@ def run_render(args: argparse.Namespace) -> int:
         pose=args.pose,
         on_platform=args.on_platform,
     )
+    if not (frame.labels == SceneLabel.TARGET).any():
+        raise ValueError(f"--distance-m {args.distance_m:g} with --tilt-deg {args.tilt_deg:g} puts the {args.object} "
+                         f"outside the {args.sonar} sonar's view (range window {config.range_min_m:g}-"
+                         f"{config.range_max_m:g} m): nothing of it would be rendered")
     write_frame(frame, args.out)
     print(f"wrote {args.out}/{{polar.png, fan.png, polar.npy, labels.npy, meta.json}}")
     return 0
