@@ -19,10 +19,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from models.belief import entropy, uniform_belief, update_belief
+from models.belief import entropy, uniform_belief
+from models.fusion import NAIVE_FUSION, FusionModel, log_likelihood
 from models.look_table import LookTable, SequenceLooks
-from models.protocol import NUM_VIEWPOINTS, STOP_ACTION, VIEWPOINT_RADIUS_M, VIEWPOINT_SPACING_DEG
-from models.splits import PARTITIONS, SECTOR_COUNT, usable_sector_range
+from models.protocol import (NUM_VIEWPOINTS, OCCLUDED_ARC_DEG, STOP_ACTION, VIEWPOINT_RADIUS_M,
+                             VIEWPOINT_SPACING_DEG, viewpoints_in_arc)
+from models.splits import NO_FOLD, PARTITIONS, SECTOR_COUNT, TRAIN, crossfit_member, usable_sector_range
 
 ENV_ID = "ActiveFLS-v0"
 OBSERVATION_MODES = ("belief", "model_free")
@@ -59,7 +61,11 @@ class EpisodeSpec:
     start_viewpoint: int
     """Viewpoint of the first look, taken at reset."""
     draws: tuple[int, ...] = field(default=(0,) * NUM_VIEWPOINTS)
-    """Draw index per viewpoint: 0 = clean image, 1..D = a precomputed perturbed draw."""
+    """Draw index per viewpoint: 0 = clean image, 1..D = a precomputed perturbed draw,
+    D+1..D+K = an occluded-arc draw."""
+    arc_deg: tuple[float, float] | None = None
+    """(start, width) of the episode's occluded arc on the viewpoint circle (angles relative to
+    viewpoint 0), or None; the viewpoints inside it show occluded-arc draws."""
 
 
 @dataclass(frozen=True)
@@ -122,6 +128,15 @@ class ActiveFLSEnv(gym.Env):
     a sector of the same partition, and a look shows the nearest frame of that partition. With
     ``perturbed_probability`` p, an episode is perturbed with probability p: each viewpoint then
     shows a random precomputed perturbed draw 1..D (occlusion + jitter) instead of draw 0.
+    Otherwise, with ``arc_probability``, the episode has a persistent occluded arc of
+    ``OCCLUDED_ARC_DEG`` (90-135 degrees, placed uniformly on the viewpoint circle): every look
+    from a viewpoint inside it shows an occluded-arc draw (40-60% of the object's box at the
+    background level, plus jitter), the other looks are clean. Training-partition episodes use
+    the training frames of both cross-fit folds (frames of the cross-fit guard band are skipped,
+    so an out-of-fold posterior is as far from its CNN's training frames as a test look is).
+
+    The belief after n looks is ``fusion.belief(S_n, n)`` with S_n the summed log surrogate
+    likelihoods (:mod:`models.fusion`; the default is the naive product).
 
     ## Action space: ``Discrete(9)``
 
@@ -184,6 +199,8 @@ class ActiveFLSEnv(gym.Env):
     - ``table``: the look table (required).
     - ``partition``: ``"train"`` (PPO training, out-of-fold posteriors) or ``"test"``.
     - ``perturbed_probability``: share of perturbed episodes (0 clean, 1 perturbed condition).
+    - ``arc_probability``: share of the other episodes with an occluded arc.
+    - ``fusion``: the multi-look fusion model (None: naive product).
     - ``radius_m``: radius of the viewpoint circle in metres.
     - ``reward``: ``RewardWeights`` (None means the defaults).
     - ``observation_mode``: ``"belief"`` or ``"model_free"``.
@@ -203,6 +220,8 @@ class ActiveFLSEnv(gym.Env):
         observation_mode: str = "belief",
         orientation_features: bool = True,
         look_source: LookSource | None = None,
+        arc_probability: float = 0.0,
+        fusion: FusionModel | None = None,
     ) -> None:
         if partition not in PARTITIONS or partition == "dropped":
             raise ValueError(f"partition must be one of train/val/test, got {partition!r}")
@@ -212,6 +231,10 @@ class ActiveFLSEnv(gym.Env):
             raise ValueError(f"perturbed_probability must lie in [0, 1], got {perturbed_probability}")
         if perturbed_probability > 0 and min(s.perturbed_draws for s in table.sequences) < 1:
             raise ValueError("perturbed episodes need a table with perturbed draws")
+        if not 0.0 <= arc_probability <= 1.0:
+            raise ValueError(f"arc_probability must lie in [0, 1], got {arc_probability}")
+        if arc_probability > 0 and min(s.occluded_draws for s in table.sequences) < 1:
+            raise ValueError("occluded-arc episodes need a table with occluded draws")
         if radius_m <= 0:
             raise ValueError(f"radius_m must be positive, got {radius_m}")
         self.table = table
@@ -222,9 +245,13 @@ class ActiveFLSEnv(gym.Env):
         self.observation_mode = observation_mode
         self.orientation_features = bool(orientation_features) and observation_mode == "belief"
         self.look_source = look_source if look_source is not None else TableLookSource()
+        self.arc_probability = float(arc_probability)
+        self.fusion = fusion if fusion is not None else NAIVE_FUSION
 
         code = PARTITIONS.index(partition)
-        self._frames = [np.flatnonzero(s.partition == code) for s in table.sequences]
+        self._frames = [np.flatnonzero((s.partition == code)
+                                       & ((code != TRAIN) | (crossfit_member(s.azimuth_deg) != NO_FOLD)))
+                        for s in table.sequences]
         self._sequences = [i for i, f in enumerate(self._frames) if f.size > 0]
         if not self._sequences:
             raise ValueError(f"no sequence has frames in partition {partition!r}")
@@ -245,6 +272,7 @@ class ActiveFLSEnv(gym.Env):
         self._label = 0
         self._view_frames = np.zeros(NUM_VIEWPOINTS, dtype=int)
         self._belief = uniform_belief(c)
+        self._log_evidence = np.zeros(c)
         self._posterior = self._belief
         self._viewpoint = 0
         self._visited = np.zeros(NUM_VIEWPOINTS, dtype=bool)
@@ -261,10 +289,17 @@ class ActiveFLSEnv(gym.Env):
         phi = float(rng.uniform(low, high))
         start = int(rng.integers(NUM_VIEWPOINTS))
         draws = (0,) * NUM_VIEWPOINTS
+        arc = None
+        sequence = self.table.sequences[sequence_index]
         if self.perturbed_probability > 0 and rng.random() < self.perturbed_probability:
-            d = self.table.sequences[sequence_index].perturbed_draws
+            d = sequence.perturbed_draws
             draws = tuple(int(x) for x in rng.integers(1, d + 1, NUM_VIEWPOINTS))
-        return EpisodeSpec(sequence_index, phi, start, draws)
+        elif self.arc_probability > 0 and rng.random() < self.arc_probability:
+            arc = (float(rng.uniform(0.0, 360.0)), float(rng.uniform(*OCCLUDED_ARC_DEG)))
+            occluded = sequence.occluded_draw_indices
+            picks = rng.integers(occluded.start, occluded.stop, NUM_VIEWPOINTS)
+            draws = tuple(int(p) if inside else 0 for p, inside in zip(picks, viewpoints_in_arc(*arc)))
+        return EpisodeSpec(sequence_index, phi, start, draws, arc)
 
     def _nearest_frames(self, sequence_index: int, phi_deg: float) -> np.ndarray:
         targets = np.mod(phi_deg + VIEWPOINT_SPACING_DEG * np.arange(NUM_VIEWPOINTS), 360.0)
@@ -285,6 +320,7 @@ class ActiveFLSEnv(gym.Env):
         self._label = int(self.table.sequences[spec.sequence_index].label)
         self._view_frames = self._nearest_frames(spec.sequence_index, spec.phi_deg)
         self._belief = uniform_belief(self.table.num_classes)
+        self._log_evidence = np.zeros(self.table.num_classes)
         self._visited[:] = False
         self._done = False
         self._look(spec.start_viewpoint, first=True)
@@ -376,7 +412,8 @@ class ActiveFLSEnv(gym.Env):
         posterior, orientation = self.look_source.look(
             sequence, int(self._view_frames[viewpoint]), self._spec.draws[viewpoint], self.np_random)
         self._posterior = np.asarray(posterior, dtype=np.float64)
-        self._belief = update_belief(self._belief, self._posterior, self._class_prior)
+        self._log_evidence = self._log_evidence + log_likelihood(self._posterior, self._class_prior)
+        self._belief = self.fusion.belief(self._log_evidence, int(self._visited.sum()) + 1)
         self._aspect = (1.0, 0.0) if first else aspect_features(orientation, self._orientation)
         self._orientation = orientation
         self._viewpoint = viewpoint

@@ -11,6 +11,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from models.protocol import OCCLUDED_ARC_AREA
+
 OCCLUSION_PROBABILITY = 0.5
 OCCLUSION_AREA = (0.10, 0.30)
 JITTER_FRACTION = 0.10
@@ -34,6 +36,39 @@ def occlude(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     out = image.copy()
     out[top:top + rh, left:left + rw] = background_level(image)
     return out
+
+
+def object_box(image: np.ndarray) -> tuple[int, int, int, int]:
+    """(top, left, height, width) of the object's bright returns: the bounding box of pixels
+    above the midpoint between the background level and the maximum (the whole image if flat)."""
+    level = background_level(image)
+    peak = float(image.max())
+    if peak <= level:
+        return 0, 0, image.shape[0], image.shape[1]
+    rows, cols = np.nonzero(image > level + 0.5 * (peak - level))
+    top, left = int(rows.min()), int(cols.min())
+    return top, left, int(rows.max()) - top + 1, int(cols.max()) - left + 1
+
+
+def occlude_object(image: np.ndarray, rng: np.random.Generator, area_fraction: tuple[float, float]) -> np.ndarray:
+    """Set one rectangle covering ``area_fraction`` (a range) of the object's box to the
+    background level; the rectangle lies inside the box (the occluded-arc condition)."""
+    top, left, bh, bw = object_box(image)
+    area = rng.uniform(*area_fraction) * bh * bw
+    aspect = np.exp(rng.uniform(np.log(0.5), np.log(2.0)))
+    rh = int(np.clip(round(np.sqrt(area * aspect)), 1, bh))
+    rw = int(np.clip(round(area / rh), 1, bw))
+    rh = int(np.clip(round(area / rw), 1, bh))
+    y = top + int(rng.integers(0, bh - rh + 1))
+    x = left + int(rng.integers(0, bw - rw + 1))
+    out = image.copy()
+    out[y:y + rh, x:x + rw] = background_level(image)
+    return out
+
+
+def occluded_arc_look(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A look from inside the occluded arc: the large occluder, then the perturbed jitter."""
+    return jitter(occlude_object(image, rng, OCCLUDED_ARC_AREA), rng)
 
 
 def jitter(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:

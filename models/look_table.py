@@ -2,7 +2,9 @@
 
 Policy training and evaluation read looks from this table instead of running the CNN, so PPO is
 not bound by perception speed. For each frame the table holds draw 0 (the clean image) and
-draws 1..D (the GUIDE's perturbed condition: random occlusion and jitter, fixed seeds). Train
+draws 1..D (the GUIDE's perturbed condition: random occlusion and jitter, fixed seeds) and
+draws D+1..D+K (the occluded-arc condition's look: a rectangle over 40-60% of the object's box,
+and jitter). Train
 frames carry out-of-fold posteriors (from cross-fitted CNNs that did not see them), test frames
 the deployed CNN's posteriors, so belief dynamics in training match those at test time.
 """
@@ -28,13 +30,19 @@ class SequenceLooks:
     label: int
     azimuth_deg: np.ndarray  # (N,) turntable azimuth of each frame
     partition: np.ndarray  # (N,) int8 index into PARTITIONS
-    posterior: np.ndarray  # (N, 1 + D, C) calibrated CNN posterior; draw 0 is clean
-    orientation_deg: np.ndarray  # (N, 1 + D) Radon orientation in [0, 180)
+    posterior: np.ndarray  # (N, 1 + D + K, C) calibrated CNN posterior; draw 0 is clean
+    orientation_deg: np.ndarray  # (N, 1 + D + K) Radon orientation in [0, 180)
     frame_paths: tuple[str, ...] = ()  # image file per frame (empty for synthetic tables)
+    occluded_draws: int = 0  # K: the last K draws are occluded-arc looks
 
     @property
     def perturbed_draws(self) -> int:
-        return self.posterior.shape[1] - 1
+        return self.posterior.shape[1] - 1 - self.occluded_draws
+
+    @property
+    def occluded_draw_indices(self) -> range:
+        """Draw indices of the occluded-arc looks."""
+        return range(1 + self.perturbed_draws, self.posterior.shape[1])
 
     def frames_in(self, partition: str) -> np.ndarray:
         return np.flatnonzero(self.partition == PARTITIONS.index(partition))
@@ -62,7 +70,8 @@ class LookTable:
         meta = {"class_names": list(self.class_names), "key": self.key, "sequences": []}
         for i, seq in enumerate(self.sequences):
             meta["sequences"].append({"sequence_id": seq.sequence_id, "label": int(seq.label),
-                                      "frame_paths": list(seq.frame_paths)})
+                                      "frame_paths": list(seq.frame_paths),
+                                      "occluded_draws": int(seq.occluded_draws)})
             for field in ("azimuth_deg", "partition", "posterior", "orientation_deg"):
                 arrays[f"{i}/{field}"] = getattr(seq, field)
         arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
@@ -78,6 +87,7 @@ class LookTable:
                     sequence_id=s["sequence_id"],
                     label=s["label"],
                     frame_paths=tuple(s["frame_paths"]),
+                    occluded_draws=int(s.get("occluded_draws", 0)),
                     **{f: data[f"{i}/{f}"] for f in ("azimuth_deg", "partition", "posterior", "orientation_deg")},
                 )
                 for i, s in enumerate(meta["sequences"])

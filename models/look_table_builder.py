@@ -31,12 +31,15 @@ from models.turntable import Task, TurntableDataset, read_gray
 from models.threads import set_torch_threads
 
 DEFAULT_PERTURBED_DRAWS = 8
+DEFAULT_OCCLUDED_DRAWS = 8
+"""Occluded-arc draws per frame (models.augment.occluded_arc_look)."""
 PERTURBATION_SEED = 2024
 
 
-def _table_key(checkpoint: CNNCheckpoint, manifest_hash: str, perturbed_draws: int) -> str:
+def _table_key(checkpoint: CNNCheckpoint, manifest_hash: str, perturbed_draws: int,
+               occluded_draws: int = DEFAULT_OCCLUDED_DRAWS) -> str:
     digest = hashlib.sha256(checkpoint.content_hash().encode())
-    digest.update(f"{manifest_hash}|{perturbed_draws}|{PERTURBATION_SEED}".encode())
+    digest.update(f"{manifest_hash}|{perturbed_draws}|{PERTURBATION_SEED}|occluded:{occluded_draws}".encode())
     return digest.hexdigest()[:16]
 
 
@@ -65,28 +68,33 @@ def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draw
         azimuth = np.array([f.azimuth_deg for f in frames])
         partition = sector_partition(azimuth)
         fold = crossfit_fold(azimuth)
-        views = np.zeros((len(frames), 1 + perturbed_draws, 64, 64), dtype=np.float32)
+        draws = 1 + perturbed_draws + DEFAULT_OCCLUDED_DRAWS
+        views = np.zeros((len(frames), draws, 64, 64), dtype=np.float32)
         for i, frame in enumerate(frames):
             clean = preprocess(read_gray(frame.path))
             rng = np.random.default_rng([PERTURBATION_SEED, s, i])
             views[i, 0] = clean
             for d in range(perturbed_draws):
                 views[i, 1 + d] = augment.perturb(clean, rng)
+            arc_rng = np.random.default_rng([PERTURBATION_SEED, s, i, 1])
+            for d in range(DEFAULT_OCCLUDED_DRAWS):
+                views[i, 1 + perturbed_draws + d] = augment.occluded_arc_look(clean, arc_rng)
         # A training frame of fold f was held out by the CNN fitted on the other fold, i.e.
-        # crossfit model f (models/train_cnn.py trains model f on fold != f).
+        # crossfit model f (models/train_cnn.py trains model f on fold 1 - f; frames of the
+        # cross-fit guard band were in neither fit, so the model of their half held them out too).
         model_of_frame = np.where((partition == TRAIN) & same_data, fold, -1)
-        logits = np.zeros((len(frames), 1 + perturbed_draws, len(dataset.class_names)))
+        logits = np.zeros((len(frames), draws, len(dataset.class_names)))
         with torch.inference_mode():
             for m, model in ((-1, deployed), *enumerate(folds)):
                 sel = np.flatnonzero(model_of_frame == m)
                 if sel.size:
                     batch = torch.from_numpy(views[sel].reshape(-1, 1, 64, 64))
-                    logits[sel] = model(batch).numpy().reshape(sel.size, 1 + perturbed_draws, -1)
+                    logits[sel] = model(batch).numpy().reshape(sel.size, draws, -1)
         orientation_deg = np.array([[orientation(v) for v in per_frame] for per_frame in views])
         sequences.append(SequenceLooks(
             sequence_id=sequence_id, label=dataset.label(frames[0]), azimuth_deg=azimuth, partition=partition,
             posterior=softmax(logits, temperature), orientation_deg=orientation_deg,
-            frame_paths=tuple(str(f.path) for f in frames)))
+            frame_paths=tuple(str(f.path) for f in frames), occluded_draws=DEFAULT_OCCLUDED_DRAWS))
     return LookTable(tuple(dataset.class_names), np.asarray(checkpoint.class_prior),
                      np.asarray(checkpoint.heldout_confusion), tuple(sequences),
                      _table_key(checkpoint, manifest_hash, perturbed_draws))

@@ -5,11 +5,15 @@ even sectors are test, odd sectors train; frames within 2 degrees of a sector ed
 so no test frame has a training frame closer than 4 degrees.
 
 Cross-fitting inside the training sectors: fold 0 is the first half of every odd sector, fold 1
-the second half. A CNN fitted on one fold and applied to the other sees held-out frames whose
-distance to its nearest training frame (0-11 degrees, in the same sector) resembles a test
-frame's distance to the training set (4-12 degrees), which is what temperature scaling and PPO
-training beliefs need. Holding out whole odd sectors instead would put validation frames 24-45
-degrees from training and make the CNN look worse than it is at test time.
+the second half, and frames within ``CROSSFIT_GUARD_DEG / 2`` of the middle of an odd sector
+belong to neither (the cross-fit guard band; the deployed CNN still trains on them). A CNN fitted
+on one fold and applied to the other then sees held-out frames at the angular distance from its
+training frames that test frames have from the training sectors: with the 5-degree guard, median
+10.0 (p10-p90 6.7-13.2) degrees against test 10.2 (6.5-13.7) on the real data, where halves
+without a guard gave 6.5 (3.2-10.2) and a temperature sharper than test wants. The guard was
+chosen from frame azimuths alone (no labels, no CNN) as the value that matches the two
+distributions. Holding out whole odd sectors instead would put held-out frames 24-45 degrees from
+training and make the CNN look worse than it is at test time.
 
 ``random_frames_leaky``: the legacy frame-level random 70/15/15 split of the paper's public
 code. Neighbouring frames are 3.5 degrees apart and nearly identical, so it leaks.
@@ -24,6 +28,12 @@ PARTITIONS = ("train", "val", "test", "dropped")
 SECTOR_COUNT = 16
 SECTOR_WIDTH_DEG = 360.0 / SECTOR_COUNT
 GUARD_DEG = 2.0
+"""Frames within this many degrees of a sector edge are dropped (so test and training frames
+are at least 2 * GUARD_DEG apart)."""
+CROSSFIT_GUARD_DEG = 5.0
+"""Width of the band in the middle of every training sector that neither cross-fit fold holds."""
+NO_FOLD = -1
+"""Cross-fit membership of a frame in the cross-fit guard band (or outside the training sectors)."""
 SPLITS = ("sector", "random_frames_leaky")
 TRAIN, VAL, TEST, DROPPED = (PARTITIONS.index(p) for p in ("train", "val", "test", "dropped"))
 
@@ -48,6 +58,18 @@ def crossfit_fold(azimuth_deg: np.ndarray) -> np.ndarray:
     """0 for the first half of a sector, 1 for the second (meaningful for training frames)."""
     _, offset = _sector_position(azimuth_deg)
     return (offset >= SECTOR_WIDTH_DEG / 2).astype(np.int8)
+
+
+def crossfit_member(azimuth_deg: np.ndarray) -> np.ndarray:
+    """Cross-fit fold a training-sector frame belongs to: ``crossfit_fold``, or ``NO_FOLD`` inside
+    the cross-fit guard band (``CROSSFIT_GUARD_DEG`` wide, centred on the sector's middle) and for
+    frames outside the training partition (test sectors, edge guard bands)."""
+    azimuth = np.asarray(azimuth_deg, dtype=np.float64)
+    _, offset = _sector_position(azimuth)
+    member = crossfit_fold(azimuth).astype(np.int8)
+    member[np.abs(offset - SECTOR_WIDTH_DEG / 2) < CROSSFIT_GUARD_DEG / 2] = NO_FOLD
+    member[sector_partition(azimuth) != TRAIN] = NO_FOLD
+    return member
 
 
 def random_frame_partition(num_frames: int, rng: np.random.Generator,

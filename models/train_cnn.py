@@ -1,7 +1,7 @@
 """Training, cross-fitting, calibration and the report of the CNN observation model.
 
 Under the ``sector`` split the training sectors are cross-fitted (models/splits.py): a CNN is
-fitted on each half-sector fold and predicts the other, which gives (a) early stopping, (b)
+fitted on each half-sector fold (the cross-fit guard band in the middle of each sector in neither) and predicts the other, which gives (a) early stopping, (b)
 held-out logits at test-like angular distances for the temperature and the confusion matrix,
 and (c) out-of-fold posteriors for PPO training beliefs (models/look_table_builder.py). The
 deployed CNN is then fitted on all training frames for the mean best epoch count of the folds.
@@ -27,7 +27,7 @@ from models.calibration import (confusion_counts, confusion_probabilities, expec
                                 nll, softmax)
 from models.cnn import CNNCheckpoint, CNNConfig, SonarCNN
 from models.preprocess import INPUT_SIZE, preprocess
-from models.splits import DROPPED, SPLITS, TEST, TRAIN, VAL, crossfit_fold, random_frame_partition, sector_partition
+from models.splits import DROPPED, SPLITS, TEST, TRAIN, VAL, crossfit_member, random_frame_partition, sector_partition
 from models.turntable import Task, TurntableDataset, read_gray
 from models.threads import set_torch_threads
 
@@ -84,7 +84,7 @@ class FrameSet:
     azimuth_deg: np.ndarray
     sequence: np.ndarray  # sequence index per frame
     partition: np.ndarray
-    fold: np.ndarray
+    fold: np.ndarray  # cross-fit membership (models.splits.crossfit_member: 0, 1 or NO_FOLD)
     paths: list[str] = field(default_factory=list)
 
 
@@ -104,7 +104,7 @@ def load_frames(dataset: TurntableDataset, split: str, seed: int, frames_per_seq
         partition = sector_partition(azimuth)
     else:
         partition = random_frame_partition(len(images), np.random.default_rng(seed))
-    return FrameSet(images, np.array(labels), azimuth, np.array(sequence), partition, crossfit_fold(azimuth), paths)
+    return FrameSet(images, np.array(labels), azimuth, np.array(sequence), partition, crossfit_member(azimuth), paths)
 
 
 def _train_view(image: np.ndarray, config: CNNTrainConfig, rng: np.random.Generator) -> np.ndarray:
@@ -244,7 +244,10 @@ def train_cnn(config: CNNTrainConfig, data_dir: Path, out_dir: Path) -> dict:
     if config.split == "sector":
         best_epochs = []
         for fold in (0, 1):
-            fit_idx = train_idx[frames.fold[train_idx] != fold]
+            # model `fold` fits the other fold and holds this one out; frames of the cross-fit
+            # guard band (NO_FOLD) are in neither, so held-out frames sit as far from the
+            # model's training frames as test frames sit from the training sectors
+            fit_idx = train_idx[frames.fold[train_idx] == 1 - fold]
             held_idx = train_idx[frames.fold[train_idx] == fold]
             result = fit(frames, fit_idx, held_idx, num_classes, config, config.seed * 10 + fold, desc=f"cross-fit {fold}")
             best_epochs.append(result.best_epoch)
@@ -258,7 +261,7 @@ def train_cnn(config: CNNTrainConfig, data_dir: Path, out_dir: Path) -> dict:
         heldout_logits = np.concatenate(heldout["logits"])
         heldout_logits_perturbed = np.concatenate(heldout["logits_perturbed"])
         heldout_distance = np.concatenate([
-            _nearest_training_distance(frames, held, train_idx[frames.fold[train_idx] != fold])
+            _nearest_training_distance(frames, held, train_idx[frames.fold[train_idx] == 1 - fold])
             for fold, held in enumerate(heldout["idx"])])
     else:
         val_idx = np.flatnonzero(frames.partition == VAL)
