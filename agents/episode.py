@@ -104,7 +104,7 @@ class EpisodeRecord:
                           viewpoints=tuple(look.viewpoint for look in self.looks),
                           beliefs=np.asarray([look.declared for look in self.looks]),
                           path_length_m=self.path_length_m, decision_ms=self.decision_ms,
-                          episode_ms=self.episode_ms)
+                          episode_ms=self.episode_ms, sequence=self.spec.sequence_index)
 
 
 def play_episode(env: ActiveFLSEnv, agent: Agent, spec: EpisodeSpec, seed: int,

@@ -15,6 +15,7 @@ def synthetic_look_table(
     frames: int = 96,
     perturbed_draws: int = 2,
     accuracy: float = 0.7,
+    occluded_draws: int = 2,
 ) -> LookTable:
     """A small table for tests: each frame's posterior peaks on the true class with probability
     ``accuracy`` (else on a random class); partitions follow the sector protocol."""
@@ -23,9 +24,9 @@ def synthetic_look_table(
     for label in range(num_classes):
         for s in range(sequences_per_class):
             azimuth = 360.0 * np.arange(frames) / frames
-            peak = np.where(rng.random((frames, 1 + perturbed_draws)) < accuracy, label,
-                            rng.integers(0, num_classes, (frames, 1 + perturbed_draws)))
-            logits = rng.normal(0.0, 0.5, (frames, 1 + perturbed_draws, num_classes))
+            peak = np.where(rng.random((frames, 1 + perturbed_draws + occluded_draws)) < accuracy, label,
+                            rng.integers(0, num_classes, (frames, 1 + perturbed_draws + occluded_draws)))
+            logits = rng.normal(0.0, 0.5, (frames, 1 + perturbed_draws + occluded_draws, num_classes))
             np.put_along_axis(logits, peak[..., None], 2.5, axis=-1)
             posterior = np.exp(logits) / np.exp(logits).sum(-1, keepdims=True)
             sequences.append(SequenceLooks(
@@ -34,7 +35,8 @@ def synthetic_look_table(
                 azimuth_deg=azimuth,
                 partition=sector_partition(azimuth),
                 posterior=posterior,
-                orientation_deg=rng.uniform(0.0, 180.0, (frames, 1 + perturbed_draws)),
+                orientation_deg=rng.uniform(0.0, 180.0, (frames, 1 + perturbed_draws + occluded_draws)),
+                occluded_draws=occluded_draws,
             ))
     confusion = np.full((num_classes, num_classes), (1 - accuracy) / num_classes)
     confusion[np.diag_indices(num_classes)] += accuracy

@@ -14,7 +14,10 @@ from models.cnn import CNNCheckpoint
 from models.preprocess import preprocess
 from models.look_table_builder import load_or_build_look_table
 from models.perception import Perception
-from models.splits import TEST, TRAIN
+from pathlib import Path
+
+from models.splits import TEST, TRAIN, crossfit_fold
+from models.turntable import read_gray
 from models.train_cnn import CNNTrainConfig, train_cnn
 
 REPORT_KEYS = {"test_accuracy", "test_accuracy_perturbed", "test_accuracy_recropped", "shortcut_size_only_accuracy",
@@ -87,6 +90,61 @@ def test_look_table_is_cached_and_out_of_fold(trained):
     again = load_or_build_look_table(out, root, perturbed_draws=2, progress=False)
     assert again.key == table.key
     seq = table.sequences[0]
-    assert seq.posterior.shape[1:] == (3, 3) and np.allclose(seq.posterior.sum(-1), 1.0)
+    assert seq.posterior.shape[1:] == (1 + 2 + seq.occluded_draws, 3) and np.allclose(seq.posterior.sum(-1), 1.0)
+    assert seq.occluded_draws > 0
     assert (seq.partition == TRAIN).any() and (seq.partition == TEST).any()
     assert np.all((seq.orientation_deg >= 0) & (seq.orientation_deg < 180))
+    # out of fold: a training frame's clean posterior is the cross-fit CNN's that did not fit it
+    # (model f for a frame of half f), a test frame's is the deployed CNN's
+    checkpoint = CNNCheckpoint.load(out / "cnn.pt")
+    models = {"deployed": checkpoint.model(), 0: checkpoint.model(checkpoint.crossfit_state_dicts[0]),
+              1: checkpoint.model(checkpoint.crossfit_state_dicts[1])}
+    checked = {"train": 0, "test": 0}
+    for seq in table.sequences[:2]:
+        fold = crossfit_fold(seq.azimuth_deg)
+        for i in range(0, len(seq.azimuth_deg), 5):
+            x = torch.from_numpy(preprocess(read_gray(Path(seq.frame_paths[i]))))[None, None]
+            with torch.inference_mode():
+                outputs = {k: softmax(m(x).numpy()[0], checkpoint.temperature) for k, m in models.items()}
+            if seq.partition[i] == TRAIN:
+                expected, other = outputs[int(fold[i])], outputs[1 - int(fold[i])]
+                checked["train"] += 1
+                assert not np.allclose(seq.posterior[i, 0], other, atol=1e-6)
+            elif seq.partition[i] == TEST:
+                expected = outputs["deployed"]
+                checked["test"] += 1
+            else:
+                continue
+            assert np.allclose(seq.posterior[i, 0], expected, atol=1e-5)
+    assert checked["train"] > 0 and checked["test"] > 0
+
+
+def test_choices_ignore_test_labels(trained, tmp_path, monkeypatch):
+    """Scrambling every test-sector label leaves early stopping, the temperature, the held-out
+    confusion matrix and the fusion model unchanged: none of them reads a test label."""
+    import models.train_cnn as train_module
+    from agents.training.fusion import fit_fusion_for_table
+
+    root, out, report = trained
+    original = train_module.load_frames
+
+    def scrambled(*args, **kwargs):
+        frames = original(*args, **kwargs)
+        test = frames.partition == TEST
+        rng = np.random.default_rng(99)
+        frames.labels = frames.labels.copy()
+        frames.labels[test] = (frames.labels[test] + rng.integers(1, 3, test.sum())) % 3
+        return frames
+
+    monkeypatch.setattr(train_module, "load_frames", scrambled)
+    config = CNNTrainConfig(max_epochs=3, patience=2, width=8, threads=1, seed=0)
+    other = train_cnn(config, root, tmp_path / "scrambled")
+    assert other["test_accuracy"] != report["test_accuracy"] or other["confusion"] != report["confusion"]
+    assert other["temperature"] == report["temperature"]
+    assert other["epochs"]["deployed"] == report["epochs"]["deployed"]
+    a, b = CNNCheckpoint.load(out / "cnn.pt"), CNNCheckpoint.load(tmp_path / "scrambled" / "cnn.pt")
+    assert np.array_equal(a.heldout_confusion, b.heldout_confusion)
+    monkeypatch.undo()
+    table_a = load_or_build_look_table(out, root, perturbed_draws=2, progress=False)
+    table_b = load_or_build_look_table(tmp_path / "scrambled", root, perturbed_draws=2, progress=False)
+    assert fit_fusion_for_table(table_a, episodes=200)[0] == fit_fusion_for_table(table_b, episodes=200)[0]

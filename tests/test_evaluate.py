@@ -66,7 +66,8 @@ def test_evaluate_smoke(setup):
     assert on_disk == json.loads(json.dumps(report))
     assert report["protocol"]["split"] == "sector" and report["protocol"]["episodes"] == 25
     assert report["protocol"]["source"] == "synthetic" and report["protocol"]["seed"] == 0
-    assert set(report["conditions"]) == {"clean", "perturbed"}
+    assert set(report["conditions"]) == {"clean", "perturbed", "occluded_arc"}
+    assert set(report["frontier"]) == {"clean", "perturbed", "occluded_arc"}
     assert perception.calls > 0
     for block in report["conditions"].values():
         agents = block["agents"]
@@ -76,10 +77,16 @@ def test_evaluate_smoke(setup):
             assert len(metrics["accuracy_by_observations"]) == 8
             assert metrics["timing_source"] == "live"
             assert 1 <= metrics["mean_observations"] <= 8
-        # the same episodes: every agent's first look is the same frame and draw
+            assert len(metrics["ece_by_observations"]) == 8
+            lo, hi = metrics["final_accuracy_ci95"]
+            assert lo <= metrics["final_accuracy"] <= hi
         first = {round(m["accuracy_by_observations"][0], 9) for m in agents.values()}
         assert len(first) == 1
         assert agents["all_views"]["mean_observations"] == 8
+    for condition, block in report["frontier"].items():
+        assert set(block) == {"proposed", "model_free", "proposed_no_info"}
+        for entry in block.values():
+            assert entry["ci"][0] <= entry["ci"][1]
     markdown = (root / "report" / "report.md").read_text()
     assert "Table 1" in markdown and "Table 2" in markdown and "proposed_no_info" in markdown
     for plot in ("accuracy_vs_looks.png", "trajectories.png", "timing.png"):
@@ -87,17 +94,27 @@ def test_evaluate_smoke(setup):
 
 
 def test_same_episodes_for_every_agent(setup):
+    """Every look of every agent (not only the first) shows the frame and draw the episode spec
+    fixes for that viewpoint, so agents differ only in which viewpoints they pick."""
     _, table, policies = setup
     specs = draw_episodes(table, 10, 1.0, np.random.default_rng(0))
     assert specs == draw_episodes(table, 10, 1.0, np.random.default_rng(0))
     assert all(min(s.draws) >= 1 for s in specs)
-    for name in ("sweep", "proposed"):
+    reference = ActiveFLSEnv(table, partition="test")
+    for name in ("sweep", "proposed", "all_views"):
         agent = make_agent(name, AgentContext(table=table, policy_dir=policies.get(name)))
         env = ActiveFLSEnv(table, partition="test", **agent.env_options)
-        logs = [play_episode(env, agent, spec, seed).log() for seed, spec in enumerate(specs)]
-        assert [log.viewpoints[0] for log in logs] == [s.start_viewpoint for s in specs]
+        records = [play_episode(env, agent, spec, seed) for seed, spec in enumerate(specs)]
+        for spec, record in zip(specs, records):
+            frames = reference._nearest_frames(spec.sequence_index, spec.phi_deg)
+            assert record.looks[0].viewpoint == spec.start_viewpoint
+            for look in record.looks:
+                assert (look.sequence_index, look.frame, look.draw) == (
+                    spec.sequence_index, int(frames[look.viewpoint]), spec.draws[look.viewpoint])
         again = [play_episode(env, agent, spec, seed).log() for seed, spec in enumerate(specs)]
-        assert [log.predictions for log in logs] == [log.predictions for log in again]
+        assert [r.log().predictions for r in records] == [log.predictions for log in again]
+    # all_views sees 8 distinct frames per episode: a check of later looks has something to check
+    assert all(len({look.frame for look in r.looks}) == 8 for r in records)
 
 
 def test_evaluate_table_timing_without_perception(setup):

@@ -19,12 +19,12 @@ from agents.evaluation.evaluate import EvaluateConfig, evaluate
 from agents.training.config import TrainConfig
 from agents.training.ppo import train_policy
 from models.look_table_builder import load_or_build_look_table
+from agents.training.fusion import load_or_fit_fusion
+from models.protocol import TRAINING_CONDITION
 from models.paths import CNN_REPORT_NAME, DEMO_DIR, RUNS_DIR, cnn_checkpoint, resolve_data_dir
 from models.train_cnn import CNNTrainConfig, train_cnn
 from models.turntable import Task, TurntableDataset
 
-PERTURBED_TRAINING_SHARE = 0.5
-"""Policies are trained on a 50/50 mix of clean and perturbed episodes and serve both conditions."""
 
 
 @dataclass(frozen=True)
@@ -106,6 +106,10 @@ def run(args: argparse.Namespace) -> int:
     t = _stage("2/4 look table (CNN outputs of every frame, clean and perturbed draws)")
     table = load_or_build_look_table(cnn_dir, data_dir)
     print(f"{sum(len(s.azimuth_deg) for s in table.sequences)} frames, key {table.key} [{time.perf_counter() - t:.0f} s]")
+    fusion, record = load_or_fit_fusion(table, cnn_dir)
+    print(f"fusion (chosen on training-sector episodes by held-out NLL): {record['chosen']}, exponents "
+          + ", ".join(f"{a:.2f}" for a in fusion.exponents) + "; held-out NLL "
+          + ", ".join(f"{k} {v['heldout_nll_mean']:.4f}" for k, v in record["candidates"].items()))
 
     t = _stage(f"3/4 PPO policies ({preset.ppo_timesteps} env steps each)")
     policy_dirs = []
@@ -113,8 +117,9 @@ def run(args: argparse.Namespace) -> int:
         policy_dir = out / "ppo" / name
         train_policy(TrainConfig(
             agent=agent, out_dir=policy_dir, cnn_dir=cnn_dir, data_dir=data_dir, timesteps=preset.ppo_timesteps,
-            seed=args.seed, perturbed_probability=PERTURBED_TRAINING_SHARE, orientation_features=orientation,
-            info_reward=info), table=table)
+            seed=args.seed, perturbed_probability=TRAINING_CONDITION.perturbed_probability,
+            arc_probability=TRAINING_CONDITION.arc_probability, orientation_features=orientation,
+            info_reward=info), table=table, fusion=fusion)
         policy_dirs.append((name, policy_dir))
         print(f"{name}: {policy_dir}")
     print(f"[{time.perf_counter() - t:.0f} s]")
@@ -123,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
     evaluate(EvaluateConfig(out_dir=out, episodes=preset.episodes, seed=args.seed, cnn_dir=cnn_dir,
                             data_dir=data_dir, policy_dirs=tuple(policy_dirs), pomcp_budgets=preset.pomcp_budgets,
                             stop_confidences=preset.stop_confidences),
-             table=table)
+             table=table, fusion=fusion)
     print(f"[{time.perf_counter() - t:.0f} s]\n")
     print((out / "report.md").read_text())
     print(f"outputs in {out}: report.json, report.md, accuracy_vs_looks.png, accuracy_vs_looks_pareto.png, "

@@ -31,10 +31,11 @@ from typing import Any, Protocol
 import numpy as np
 from tqdm.auto import tqdm
 
-from models.protocol import CONDITIONS, VIEWPOINT_RADIUS_M
+from models.fusion import FusionModel
+from models.protocol import CONDITIONS, VIEWPOINT_RADIUS_M, Condition
 from agents.env import ActiveFLSEnv, EpisodeSpec, RewardWeights
 from agents.episode import EpisodeRecord, play_episode
-from agents.evaluation.metrics import EpisodeLog, summarize
+from agents.evaluation.metrics import EpisodeLog, frontier_statement, paired_difference, summarize
 from agents.evaluation.report import DEFAULT_AGENTS, render_markdown
 from agents.evaluation.plots import (plot_accuracy_curves, plot_accuracy_vs_looks, plot_budget_curve, plot_timing,
                                      plot_trajectories)
@@ -72,7 +73,10 @@ class EvaluateConfig:
     """POMCP budgets per decision (``"200"`` simulations or ``"20ms"``): each adds an agent
     ``pomcp@BUDGET`` and the plot ``pomcp_budget.png`` of accuracy and decision time."""
     conditions: tuple[str, ...] = tuple(CONDITIONS)
-    """Conditions to run (clean, perturbed)."""
+    """Conditions to run (clean, perturbed, occluded_arc)."""
+    partition: str = "test"
+    """``test`` (the report) or ``train``: the same protocol on the training sectors with
+    out-of-fold posteriors, the validation partition every choice is made on."""
     radius_m: float = VIEWPOINT_RADIUS_M
     """Radius of the viewpoint circle (path lengths)."""
     reward: RewardWeights = field(default_factory=RewardWeights)
@@ -101,6 +105,8 @@ class EvaluateConfig:
             raise ValueError("episodes must be positive")
         if self.rerun_episodes < 0:
             raise ValueError("rerun_episodes must be >= 0")
+        if self.partition not in ("test", "train"):
+            raise ValueError(f"partition must be test or train, got {self.partition!r}")
         unknown = set(self.conditions) - set(CONDITIONS)
         if unknown:
             raise ValueError(f"unknown conditions {sorted(unknown)}; known: {list(CONDITIONS)}")
@@ -162,11 +168,23 @@ class LiveLookSource:
         return observation.posterior, float(observation.orientation_deg)
 
 
-def draw_episodes(table: LookTable, count: int, perturbed_probability: float,
-                  rng: np.random.Generator) -> list[EpisodeSpec]:
-    """Test episodes under the sector protocol."""
-    sampler = ActiveFLSEnv(table, partition="test", perturbed_probability=perturbed_probability)
+def draw_episodes(table: LookTable, count: int, condition: Condition | float,
+                  rng: np.random.Generator, partition: str = "test") -> list[EpisodeSpec]:
+    """Episodes of ``partition`` under the sector protocol and ``condition`` (a float is a
+    perturbed share)."""
+    if not isinstance(condition, Condition):
+        condition = Condition(perturbed_probability=float(condition))
+    sampler = ActiveFLSEnv(table, partition=partition, perturbed_probability=condition.perturbed_probability,
+                           arc_probability=condition.arc_probability)
     return [sampler.sample_episode(rng) for _ in range(count)]
+
+
+BASELINE_AGENTS = ("greedy_eig", "random", "sweep", "all_views", "pomcp")
+"""Agents (and their NAME@VALUE rows) that make up the baselines' accuracy-vs-looks curve."""
+
+
+def _is_baseline(name: str) -> bool:
+    return name.partition("@")[0] in BASELINE_AGENTS
 
 
 def _record_episodes(config: EvaluateConfig, condition: str, name: str, env: ActiveFLSEnv, agent: Agent,
@@ -214,14 +232,16 @@ def _timed_runs(env: ActiveFLSEnv, agent: Agent, episodes: list[tuple[EpisodeSpe
 
 
 def _evaluate_agent(config: EvaluateConfig, table: LookTable, agent: Agent, episodes: list[tuple[EpisodeSpec, int]],
-                    live: LiveLookSource | None, progress: str) -> tuple[list[EpisodeLog], list[float], list[float]]:
+                    live: LiveLookSource | None, progress: str,
+                    fusion: FusionModel | None = None) -> tuple[list[EpisodeLog], list[float], list[float]]:
     """Accuracy logs from the table run; step and episode times from the live run when there is one."""
-    env = ActiveFLSEnv(table, partition="test", radius_m=config.radius_m, reward=config.reward, **agent.env_options)
+    env = ActiveFLSEnv(table, partition=config.partition, radius_m=config.radius_m, reward=config.reward,
+                       fusion=fusion, **agent.env_options)
     records = _timed_runs(env, agent, episodes, config.warmup_episodes, progress)
     timed = records
     if live is not None:
-        live_env = ActiveFLSEnv(table, partition="test", radius_m=config.radius_m, reward=config.reward,
-                                look_source=live, **agent.env_options)
+        live_env = ActiveFLSEnv(table, partition=config.partition, radius_m=config.radius_m, reward=config.reward,
+                                look_source=live, fusion=fusion, **agent.env_options)
         timed = _timed_runs(live_env, agent, episodes[:config.live_timing_episodes], config.warmup_episodes)
     step_ms = [ms for record in timed for ms in record.step_ms]
     return [record.log() for record in records], step_ms, [record.episode_ms for record in timed]
@@ -230,7 +250,7 @@ def _evaluate_agent(config: EvaluateConfig, table: LookTable, agent: Agent, epis
 def _protocol(config: EvaluateConfig, table: LookTable, agents: dict[str, Agent], timing_source: str) -> dict:
     return {
         "split": "sector", "source": config.source, "episodes": config.episodes, "seed": config.seed,
-        "partition": "test", "table_key": table.key, "timing_source": timing_source,
+        "partition": config.partition, "table_key": table.key, "timing_source": timing_source,
         "config": json.loads(json.dumps(asdict(config), default=str)),
         "agents": {name: {"env_options": agent.env_options, "training": getattr(agent, "training", None),
                           "policy_dir": None if config.policy_dir(name) is None else str(config.policy_dir(name))}
@@ -242,6 +262,7 @@ def _write_outputs(config: EvaluateConfig, report: dict, table: LookTable,
                    trajectory: tuple[str, list[EpisodeLog]] | None) -> None:
     out_dir = Path(config.out_dir)
     results = {c: v["agents"] for c, v in report["conditions"].items()}
+    out_dir.mkdir(parents=True, exist_ok=True)
     write_atomic(out_dir / "report.json", json.dumps(report, indent=2).encode())
     write_atomic(out_dir / "report.md", render_markdown(report).encode())
     plot_accuracy_curves(results, out_dir / "accuracy_vs_looks.png")
@@ -256,21 +277,29 @@ def _write_outputs(config: EvaluateConfig, report: dict, table: LookTable,
 
 
 def evaluate(config: EvaluateConfig, table: LookTable | None = None,
-             perception: Perceiver | None = None) -> dict:
+             perception: Perceiver | None = None, fusion: FusionModel | None = None) -> dict:
     """Run every agent on the same episodes in each condition; write and return the report.
 
     ``table`` overrides the cached look table of ``config.cnn_dir`` (tests pass a synthetic
     one); ``perception`` overrides loading the checkpoint of ``config.cnn_dir`` for live timing.
     """
+    from agents.training.fusion import load_or_fit_fusion
+
     set_torch_threads(1)
+    fusion_cache = None
     if table is None:
         from models.look_table_builder import load_or_build_look_table
 
         table = load_or_build_look_table(config.cnn_dir, data_dir=config.data_dir, progress=True)
+        fusion_cache = config.cnn_dir
+    if fusion is None:
+        fusion, fusion_record = load_or_fit_fusion(table, fusion_cache)
+    else:
+        fusion_record = {"model": fusion.to_json(), "given": True}
     if perception is None and config.live_timing_episodes > 0:
         perception = _load_perception(config)
     context = AgentContext(table=table, radius_m=config.radius_m, reward=config.reward,
-                           stop_confidence=config.stop_confidence)
+                           stop_confidence=config.stop_confidence, fusion=fusion)
     agents = {name: make_agent(name, replace(context, policy_dir=config.policy_dir(name)))
               for name in config.all_agents}
     live = LiveLookSource(perception, table) if perception is not None else None
@@ -279,24 +308,45 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
 
         check_writable_dir(config.rerun_dir)  # fail before the run, not after it
     report = {"protocol": _protocol(config, table, agents, "live" if live is not None else "table"),
-              "conditions": {}}
+              "conditions": {}, "frontier": {}}
+    report["protocol"]["fusion"] = fusion_record
     trajectory_agent = config.trajectory_agent if config.trajectory_agent in agents else next(iter(agents))
     trajectory = None
     for c_index, condition in enumerate(config.conditions):
+        c_key = list(CONDITIONS).index(condition)  # seeds per condition name, not per position
         specs = draw_episodes(table, config.episodes, CONDITIONS[condition],
-                              np.random.default_rng([config.seed, c_index]))
-        seeds = [int(s) for s in np.random.default_rng([config.seed, c_index, 1]).integers(2**31, size=len(specs))]
+                              np.random.default_rng([config.seed, c_key]), config.partition)
+        seeds = [int(s) for s in np.random.default_rng([config.seed, c_key, 1]).integers(2**31, size=len(specs))]
         results = {}
+        correct, looks = {}, {}
+        groups = np.array([spec.sequence_index for spec in specs])
         for name, agent in agents.items():
             logs, step_ms, episode_ms = _evaluate_agent(config, table, agent, list(zip(specs, seeds)), live,
-                                                        f"{condition} {name}")
-            results[name] = summarize(logs, step_ms, episode_ms, report["protocol"]["timing_source"])
+                                                        f"{condition} {name}", fusion)
+            results[name] = summarize(logs, step_ms, episode_ms, report["protocol"]["timing_source"],
+                                      np.random.default_rng([config.seed, c_key, 2]))
+            correct[name] = np.array([log.correct for log in logs], dtype=np.float64)
+            looks[name] = np.array([log.looks for log in logs], dtype=np.float64)
             if config.rerun_dir is not None:
-                env = ActiveFLSEnv(table, partition="test", radius_m=config.radius_m, reward=config.reward,
-                                   **agent.env_options)
+                env = ActiveFLSEnv(table, partition=config.partition, radius_m=config.radius_m, reward=config.reward,
+                                   fusion=fusion, **agent.env_options)
                 _record_episodes(config, condition, name, env, agent, table, specs, seeds)
             if condition == "clean" and name == trajectory_agent:
                 trajectory = (name, logs)
-        report["conditions"][condition] = {"agents": results}
+        block = {"agents": results}
+        baselines = [n for n in agents if _is_baseline(n)]
+        if baselines and any(not _is_baseline(n) for n in agents):
+            statement = frontier_statement(correct, looks, groups, baselines,
+                                           np.random.default_rng([config.seed, c_key, 3]))
+            block["frontier_curve"] = statement["curve"]
+            report["frontier"][condition] = statement["agents"]
+        if "proposed" in agents:
+            block["paired_vs_proposed"] = {
+                other: {"accuracy": paired_difference(correct["proposed"], correct[other], groups,
+                                                      np.random.default_rng([config.seed, c_key, 4])),
+                        "mean_observations": paired_difference(looks["proposed"], looks[other], groups,
+                                                               np.random.default_rng([config.seed, c_key, 5]))}
+                for other in agents if other != "proposed"}
+        report["conditions"][condition] = block
     _write_outputs(config, report, table, trajectory)
     return report

@@ -23,6 +23,7 @@ from typing import Protocol
 import numpy as np
 
 from agents.env import DecisionState, RewardWeights
+from models.fusion import FusionModel
 from models.look_table import LookTable
 from models.protocol import NUM_VIEWPOINTS, STOP_ACTION, VIEWPOINT_RADIUS_M
 
@@ -53,6 +54,8 @@ class AgentContext:
     """Confidence stop of the heuristic agents."""
     policy_dir: Path | None = None
     """Trained policy folder (PPO agents)."""
+    fusion: FusionModel | None = None
+    """The multi-look fusion model the env uses (None: naive product); POMCP plans with it."""
     planning_budget: str | None = None
     """Planner budget per decision, ``"N"`` simulations or ``"Tms"`` milliseconds (None: the
     planner's default); ``make_agent("pomcp@200", ...)`` sets it from the name."""

@@ -8,7 +8,7 @@
 | agent state (known) | current viewpoint v in 0..7 and the visited set M (8-bit mask) |
 | actions | ``k`` in 0..7 with k not in M: move the shortest arc to viewpoint k and look; ``8`` (``STOP_ACTION``): stop and declare argmax_x b(x) |
 | observation | after a look, z = the CNN's predicted class (argmax of its posterior), with P(z \\| x) = ``LookTable.confusion[x, z]`` (estimated on held-out cross-fitted frames, additively smoothed, so no z is impossible) |
-| belief | exact histogram b(x); after a look with outcome z, b'(x) = b(x) C[x, z] / sum_y b(y) C[y, z] |
+| belief | the env's fusion model (:mod:`models.fusion`): a node keeps the log evidence S and the number of looks n, b = softmax(alpha_n S); a look with outcome z adds log C[:, z] to S. With the naive fusion (alpha = 1) this is the exact histogram update b'(x) = b(x) C[x, z] / sum_y b(y) C[y, z] |
 | termination | at stop, or after the look that completes M (all 8 seen), exactly as in the env |
 | discount | ``discount`` (default 1: the env's return and PPO's ``gamma`` are undiscounted) |
 
@@ -32,8 +32,10 @@ onto itself, so every k (and every offset from the start) sees the same frames.
 What an offset could carry is the dependence *between* the looks of one episode. Errors are
 correlated, but mostly per sequence rather than per offset (README, "What these numbers say"):
 a model of that needs a hidden nuisance (a "hard sequence" state), not a confusion matrix per
-offset; like the env's belief, this model fuses looks as independent, so both overrate
-agreeing looks.
+offset. The planner's beliefs carry the dependence the env's fusion model learnt (the tempered
+exponents discount agreeing looks exactly as the env does), so planning cannot exploit an
+over-confidence the env does not have; the simulated outcomes z themselves are still drawn
+independently given the class.
 
 The root belief is the env's real belief (``DecisionState.belief``, the shared update of
 :func:`models.belief.update_belief` over the CNN's soft posteriors). Inside the tree beliefs
@@ -76,6 +78,7 @@ from models.protocol import NUM_VIEWPOINTS, STOP_ACTION
 from agents.env import DecisionState, RewardWeights, arc_length_m
 from agents.policies.base import AgentContext, DEFAULT_STOP_CONFIDENCE, nearest_unvisited
 from models.belief import TINY
+from models.fusion import NAIVE_FUSION, FusionModel
 
 NUM_ACTIONS = NUM_VIEWPOINTS + 1
 FULL_MASK = (1 << NUM_VIEWPOINTS) - 1
@@ -134,7 +137,7 @@ class POMCPPlanner:
     def __init__(self, confusion: np.ndarray, radius_m: float, reward: RewardWeights,
                  budget: PlanningBudget, exploration: float = DEFAULT_EXPLORATION,
                  rollout_confidence: float = DEFAULT_STOP_CONFIDENCE, discount: float = 1.0,
-                 common_random_numbers: bool = True) -> None:
+                 common_random_numbers: bool = True, fusion: FusionModel | None = None) -> None:
         confusion = np.asarray(confusion, dtype=np.float64)
         if confusion.ndim != 2 or confusion.shape[0] != confusion.shape[1] or not np.all(np.isfinite(confusion)):
             raise ValueError(f"confusion must be a finite square matrix, got shape {confusion.shape}")
@@ -154,8 +157,11 @@ class POMCPPlanner:
         self.rollout_confidence = float(rollout_confidence)
         self.discount = float(discount)
         self.common_random_numbers = bool(common_random_numbers)
+        self.fusion = fusion if fusion is not None else NAIVE_FUSION
+        self._alpha = (1.0,) + tuple(self.fusion.exponents)  # index = looks taken
         self.num_classes = confusion.shape[0]
         self._likelihood_t = np.ascontiguousarray(confusion.T)  # [z] -> C[:, z]
+        self._log_c = np.log(np.maximum(self._likelihood_t, TINY))  # [z] -> log C[:, z]
         self._cumulative = np.cumsum(confusion, axis=1)
         self._cumulative[:, -1] = 1.0
         # -(lambda_1 * arc + lambda_2) of a look from viewpoint i to j
@@ -187,6 +193,8 @@ class POMCPPlanner:
         """Empty node tables: per node its belief, entropy, stop value, viewpoint, visited mask,
         visit count, and per action its visit count and Q; children keyed by (node, action, z)."""
         self._beliefs: list[np.ndarray] = []
+        self._evidence: list[np.ndarray] = []
+        self._looks: list[int] = []
         self._entropy: list[float] = []
         self._stop_value: list[float] = []
         self._viewpoint: list[int] = []
@@ -203,7 +211,15 @@ class POMCPPlanner:
     def _class_value(self, confidence: float) -> float:
         return self.reward.correct * confidence + self.reward.wrong * (1.0 - confidence)
 
-    def _new_node(self, belief: np.ndarray, viewpoint: int, mask: int) -> int:
+    def _fused(self, evidence: np.ndarray, looks: int) -> np.ndarray:
+        z = self._alpha[min(looks, NUM_VIEWPOINTS)] * evidence
+        z = np.exp(z - z.max())
+        return z / z.sum()
+
+    def _new_node(self, belief: np.ndarray, viewpoint: int, mask: int, evidence: np.ndarray | None = None) -> int:
+        looks = bin(mask).count("1")
+        self._evidence.append(self.fusion.log_evidence_of(belief, max(looks, 1)) if evidence is None else evidence)
+        self._looks.append(looks)
         self._beliefs.append(belief)
         self._entropy.append(self._entropy_of(belief))
         self._stop_value.append(self._class_value(float(belief.max())))
@@ -271,8 +287,9 @@ class POMCPPlanner:
             child = self._children.get(key)
             expand = child is None
             if expand:
-                posterior = self._beliefs[node] * self._likelihood_t[looks[depth]]
-                child = self._new_node(posterior / posterior.sum(), action, self._mask[node] | (1 << action))
+                evidence = self._evidence[node] + self._log_c[looks[depth]]
+                child_mask = self._mask[node] | (1 << action)
+                child = self._new_node(self._fused(evidence, self._looks[node] + 1), action, child_mask, evidence)
                 self._children[key] = child
             reward = (self._look_reward[self._viewpoint[node]][action]
                       + self.reward.info * (self._entropy[node] - self._entropy[child]))
@@ -308,17 +325,19 @@ class POMCPPlanner:
 
     def _rollout(self, node: int, looks: list[int]) -> float:
         """Return of the default policy from ``node`` (nearest unvisited viewpoint until confident)."""
-        belief = self._beliefs[node]
+        evidence = self._evidence[node]
+        looks_taken = self._looks[node]
         entropy = self._entropy[node]
         viewpoint, mask = self._viewpoint[node], self._mask[node]
-        confidence = float(belief.max())
+        confidence = float(self._beliefs[node].max())
         value, scale = 0.0, 1.0
         for outcome in looks:
             if mask == FULL_MASK or confidence >= self.rollout_confidence:
                 break
             target = self._actions[viewpoint][mask][1]  # the nearest unvisited viewpoint
-            belief = belief * self._likelihood_t[outcome]
-            belief /= belief.sum()
+            evidence = evidence + self._log_c[outcome]
+            looks_taken += 1
+            belief = self._fused(evidence, looks_taken)
             after = self._entropy_of(belief)
             value += scale * (self._look_reward[viewpoint][target] + self.reward.info * (entropy - after))
             scale *= self.discount
@@ -350,5 +369,5 @@ def make_pomcp_agent(context: AgentContext) -> POMCPAgent:
     budget = (PlanningBudget() if context.planning_budget is None
               else PlanningBudget.parse(context.planning_budget))
     planner = POMCPPlanner(context.table.confusion, context.radius_m, context.reward, budget,
-                           rollout_confidence=context.stop_confidence)
+                           rollout_confidence=context.stop_confidence, fusion=context.fusion)
     return POMCPAgent(planner)

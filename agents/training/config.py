@@ -35,6 +35,8 @@ class TrainConfig:
     """Seeds numpy, torch, the envs and PPO."""
     perturbed_probability: float = 0.0
     """Share of training episodes with perturbed draws (``--perturbed`` sets 0.5)."""
+    arc_probability: float = 0.0
+    """Share of the non-perturbed training episodes with an occluded arc (models.protocol)."""
     orientation_features: bool = True
     """Ablation switch: cos/sin of the aspect change in the observation (proposed only)."""
     info_reward: bool = True
@@ -97,7 +99,8 @@ class TrainConfig:
 
 def config_from_json(data: dict) -> TrainConfig:
     data = dict(data)
-    data.setdefault("log_belief_features", False)  # policies trained before the field existed
+    data.setdefault("log_belief_features", False)
+    data.setdefault("arc_probability", 0.0)  # policies trained before the field existed
     data["reward"] = RewardWeights(**data["reward"])
     data["net_arch"] = tuple(data["net_arch"])
     for key in ("out_dir", "cnn_dir", "data_dir"):

@@ -32,6 +32,7 @@ from agents.policies.ppo import LogBeliefFeatures
 from agents.training.config import TrainConfig
 from models.io import write_atomic
 from models.look_table import LookTable
+from models.fusion import FusionModel
 from models.paths import POLICY_CONFIG_NAME, POLICY_MODEL_NAME
 from models.protocol import STOP_ACTION
 from models.threads import set_torch_threads
@@ -40,11 +41,12 @@ CHECKPOINT_PATTERN = re.compile(r"ppo_(\d+)\.zip$")
 
 
 def make_env(table: LookTable, config: TrainConfig, partition: str = "train",
-             perturbed_probability: float | None = None) -> ActiveFLSEnv:
+             perturbed_probability: float | None = None, fusion: FusionModel | None = None) -> ActiveFLSEnv:
     """The env a policy was (or is being) trained on, on ``partition``."""
     return ActiveFLSEnv(
         table, partition=partition,
         perturbed_probability=config.perturbed_probability if perturbed_probability is None else perturbed_probability,
+        arc_probability=config.arc_probability, fusion=fusion,
         radius_m=config.radius_m, reward=config.effective_reward, **config.env_options)
 
 
@@ -136,30 +138,42 @@ def _check_resumable(config: TrainConfig, summary_path: Path) -> None:
                          "resume with the same settings or choose a new --out")
 
 
-def train_policy(config: TrainConfig, table: LookTable | None = None) -> Path:
+def train_policy(config: TrainConfig, table: LookTable | None = None, fusion: FusionModel | None = None) -> Path:
     """Train (or resume) one PPO policy; returns the policy folder.
 
     ``table`` overrides the look table (tests pass a synthetic one); otherwise the cached table
-    of ``config.cnn_dir`` is loaded or built.
+    of ``config.cnn_dir`` is loaded or built. ``fusion`` is the multi-look fusion model of the
+    env (None: the table's fitted one, agents/training/fusion.py, cached in ``cnn_dir`` when the
+    table came from there).
     """
+    from agents.training.fusion import load_or_fit_fusion
+
     started = time.time()
     set_torch_threads(1)
+    fusion_cache = None
     if table is None:
         from models.look_table_builder import load_or_build_look_table
 
         table = load_or_build_look_table(config.cnn_dir, data_dir=config.data_dir, progress=True)
+        fusion_cache = config.cnn_dir
+    if fusion is None:
+        fusion, _ = load_or_fit_fusion(table, fusion_cache)
     out_dir = Path(config.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     summary_path = out_dir / POLICY_CONFIG_NAME
     if (out_dir / POLICY_MODEL_NAME).is_file() and summary_path.is_file():
         _check_resumable(config, summary_path)
-        if json.loads(summary_path.read_text())["timesteps_done"] >= config.timesteps:
+        summary = json.loads(summary_path.read_text())
+        if (summary.get("table_key"), summary.get("fusion")) != (table.key, fusion.to_json()):
+            raise ValueError(f"{out_dir} holds a policy trained on other beliefs (look table "
+                             f"{summary.get('table_key')}, fusion {summary.get('fusion')}); choose a new --out")
+        if summary["timesteps_done"] >= config.timesteps:
             return out_dir  # finished with these settings: nothing to do
 
     # Seeding: one seed for python/numpy/torch, per-env seeds derived from it.
     set_random_seed(config.seed)
-    env_steps_per_s = measure_env_steps_per_s(make_env(table, config), config.bench_steps, config.seed)
-    vec_env = DummyVecEnv([lambda: Monitor(make_env(table, config), info_keywords=("correct",))
+    env_steps_per_s = measure_env_steps_per_s(make_env(table, config, fusion=fusion), config.bench_steps, config.seed)
+    vec_env = DummyVecEnv([lambda: Monitor(make_env(table, config, fusion=fusion), info_keywords=("correct",))
                            for _ in range(config.n_envs)])
     vec_env.seed(config.seed)
 
@@ -199,6 +213,7 @@ def train_policy(config: TrainConfig, table: LookTable | None = None) -> Path:
         "config": config.to_json(),
         "env_options": config.env_options,
         "table_key": table.key,
+        "fusion": fusion.to_json(),
         "resumed_from": None if resume_from is None else resume_from.name,
         "timesteps_done": int(model.num_timesteps),
         "env_steps_per_s": env_steps_per_s,
