@@ -99,3 +99,38 @@ class LookTable:
                 sequences=sequences,
                 key=meta["key"],
             )
+
+
+def confidence_summary(table: LookTable) -> dict:
+    """Single-look accuracy and mean top probability of the table's posteriors, per partition
+    (``train``: out-of-fold posteriors of the frames training episodes use, cross-fit guard band
+    excluded; ``test``: the deployed CNN's) and kind of draw (clean, perturbed, occluded). The
+    beliefs PPO trains on transfer to test when the mean top probabilities agree."""
+    from models.splits import NO_FOLD, TEST, TRAIN, crossfit_member
+
+    out: dict = {}
+    for name, code in (("train", TRAIN), ("test", TEST)):
+        rows: dict[str, list] = {"clean": [], "perturbed": [], "occluded": []}
+        labels: dict[str, list] = {"clean": [], "perturbed": [], "occluded": []}
+        for seq in table.sequences:
+            keep = seq.partition == code
+            if code == TRAIN:
+                keep &= crossfit_member(seq.azimuth_deg) != NO_FOLD
+            frames = np.flatnonzero(keep)
+            if frames.size == 0:
+                continue
+            kinds = {"clean": [0], "perturbed": list(range(1, 1 + seq.perturbed_draws)),
+                     "occluded": list(seq.occluded_draw_indices)}
+            for kind, draws in kinds.items():
+                if draws:
+                    block = seq.posterior[frames][:, draws].reshape(-1, seq.posterior.shape[-1])
+                    rows[kind].append(block)
+                    labels[kind].append(np.full(len(block), seq.label))
+        out[name] = {}
+        for kind in rows:
+            if rows[kind]:
+                p = np.concatenate(rows[kind])
+                y = np.concatenate(labels[kind])
+                out[name][kind] = {"looks": int(len(p)), "accuracy": float((p.argmax(1) == y).mean()),
+                                   "mean_top_probability": float(p.max(1).mean())}
+    return out

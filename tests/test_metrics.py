@@ -61,7 +61,12 @@ def test_calibration_error():
 def test_summarize():
     logs = [log(1, [1], path=0.0, decisions=(0.02,)), log(1, [0, 1], path=2.0, decisions=(0.01, 0.03)),
             log(0, [1, 1, 0], path=4.0, decisions=(0.01, 0.01, 0.01)), log(0, [1] * 8, path=10.0)]
+    from dataclasses import replace
+    one_sequence = summarize(logs, step_ms=[1.0], episode_ms=[1.0], timing_source="table")
+    assert one_sequence["final_accuracy_ci95"] == [0.75, 0.75]  # one sequence: nothing to resample
+    logs = [replace(entry, sequence=i) for i, entry in enumerate(logs)]
     m = summarize(logs, step_ms=[1.0, 2.0, 3.0], episode_ms=[5.0, 7.0], timing_source="table")
+    assert m["sequences"] == 4
     assert m["final_accuracy"] == 0.75 and m["episodes"] == 4
     assert m["steps_to_90"] is None
     assert m["mean_observations"] == pytest.approx(14 / 4)

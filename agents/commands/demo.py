@@ -18,6 +18,7 @@ from agents.commands.common import add_data_dir
 from agents.evaluation.evaluate import EvaluateConfig, evaluate
 from agents.training.config import TrainConfig
 from agents.training.ppo import train_policy
+from models.look_table import confidence_summary
 from models.look_table_builder import load_or_build_look_table
 from agents.training.fusion import load_or_fit_fusion
 from models.protocol import TRAINING_CONDITION
@@ -106,6 +107,10 @@ def run(args: argparse.Namespace) -> int:
     t = _stage("2/4 look table (CNN outputs of every frame, clean and perturbed draws)")
     table = load_or_build_look_table(cnn_dir, data_dir)
     print(f"{sum(len(s.azimuth_deg) for s in table.sequences)} frames, key {table.key} [{time.perf_counter() - t:.0f} s]")
+    summary = confidence_summary(table)
+    print("single look, mean top probability (accuracy): " + "; ".join(
+        f"{part} {kind} {v['mean_top_probability']:.3f} ({v['accuracy']:.3f})"
+        for part, kinds in summary.items() for kind, v in kinds.items()))
     fusion, record = load_or_fit_fusion(table, cnn_dir)
     print(f"fusion (chosen on training-sector episodes by held-out NLL): {record['chosen']}, exponents "
           + ", ".join(f"{a:.2f}" for a in fusion.exponents) + "; held-out NLL "

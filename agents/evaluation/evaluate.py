@@ -35,10 +35,11 @@ from models.fusion import FusionModel
 from models.protocol import CONDITIONS, VIEWPOINT_RADIUS_M, Condition
 from agents.env import ActiveFLSEnv, EpisodeSpec, RewardWeights
 from agents.episode import EpisodeRecord, play_episode
-from agents.evaluation.metrics import EpisodeLog, frontier_statement, paired_difference, summarize
+from agents.evaluation.metrics import (EpisodeLog, frontier_statement, paired_difference, reliability_by_observations,
+                                      summarize)
 from agents.evaluation.report import DEFAULT_AGENTS, render_markdown
-from agents.evaluation.plots import (plot_accuracy_curves, plot_accuracy_vs_looks, plot_budget_curve, plot_timing,
-                                     plot_trajectories)
+from agents.evaluation.plots import (plot_accuracy_curves, plot_accuracy_vs_looks, plot_budget_curve, plot_reliability,
+                                     plot_timing, plot_trajectories)
 from models.paths import DEFAULT_POLICY_ROOT
 from agents.policies.base import Agent, AgentContext, DEFAULT_STOP_CONFIDENCE
 from agents.policies.registry import POLICY_AGENTS, THRESHOLD_AGENTS, make_agent, parse_stop_confidence, variant_names
@@ -179,6 +180,8 @@ def draw_episodes(table: LookTable, count: int, condition: Condition | float,
     return [sampler.sample_episode(rng) for _ in range(count)]
 
 
+RELIABILITY_AGENT = "all_views"
+"""Agent whose episodes give the reliability diagrams (it fuses every look, so every n has every episode)."""
 BASELINE_AGENTS = ("greedy_eig", "random", "sweep", "all_views", "pomcp")
 """Agents (and their NAME@VALUE rows) that make up the baselines' accuracy-vs-looks curve."""
 
@@ -272,6 +275,10 @@ def _write_outputs(config: EvaluateConfig, report: dict, table: LookTable,
         name, logs = trajectory
         plot_trajectories([(f"{name}: {t}", log) for t, log in _pick_trajectories(logs)],
                           table.class_names, out_dir / "trajectories.png")
+    diagrams = {c: v["agents"][RELIABILITY_AGENT]["reliability_by_observations"] for c, v in report["conditions"].items()
+                if RELIABILITY_AGENT in v["agents"]}
+    if diagrams:
+        plot_reliability(diagrams, out_dir / "reliability.png", RELIABILITY_AGENT)
     if config.pomcp_budgets:
         plot_budget_curve(results, config.budget_agents, out_dir / "pomcp_budget.png")
 
@@ -325,6 +332,8 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
                                                         f"{condition} {name}", fusion)
             results[name] = summarize(logs, step_ms, episode_ms, report["protocol"]["timing_source"],
                                       np.random.default_rng([config.seed, c_key, 2]))
+            if name == RELIABILITY_AGENT:
+                results[name]["reliability_by_observations"] = reliability_by_observations(logs)
             correct[name] = np.array([log.correct for log in logs], dtype=np.float64)
             looks[name] = np.array([log.looks for log in logs], dtype=np.float64)
             if config.rerun_dir is not None:

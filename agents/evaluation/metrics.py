@@ -215,6 +215,21 @@ def ece_by_observations(logs: Sequence[EpisodeLog], max_looks: int = NUM_VIEWPOI
     return out
 
 
+def reliability_by_observations(logs: Sequence[EpisodeLog], bins: int = 10,
+                                max_looks: int = NUM_VIEWPOINTS) -> list[list[list[float]]]:
+    """Per n = 1..max_looks: (mean confidence, accuracy, looks) of each non-empty equal-width
+    confidence bin of the declaring distribution after min(n, looks) looks."""
+    out = []
+    for n in range(1, max_looks + 1):
+        beliefs = [log.beliefs[min(n, log.looks) - 1] for log in logs]
+        confidence = np.array([float(np.max(b)) for b in beliefs])
+        right = np.array([int(np.argmax(b)) == log.label for b, log in zip(beliefs, logs)], dtype=np.float64)
+        index = np.minimum((confidence * bins).astype(int), bins - 1)
+        out.append([[float(confidence[index == b].mean()), float(right[index == b].mean()), int((index == b).sum())]
+                    for b in range(bins) if (index == b).any()])
+    return out
+
+
 def summarize(logs: Sequence[EpisodeLog], step_ms: Sequence[float], episode_ms: Sequence[float],
               timing_source: str, rng: np.random.Generator | None = None) -> dict:
     """METRICS of one agent in one condition (JSON-ready).

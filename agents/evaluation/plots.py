@@ -194,3 +194,25 @@ def plot_sim2real(summary: dict, path: Path) -> None:
     axis.set_ylim(0, 1)
     axis.legend(fontsize=8)
     _save(figure, path)
+
+
+def plot_reliability(diagrams: Mapping[str, Sequence[Sequence[Sequence[float]]]], path: str | os.PathLike,
+                     agent: str) -> None:
+    """Reliability diagrams of the fused belief after n = 1..8 looks, one panel per condition:
+    ``diagrams[condition][n-1]`` is a list of (mean confidence, accuracy, looks) per non-empty bin."""
+    figure, axes = plt.subplots(1, len(diagrams), figsize=(5 * len(diagrams), 4.5), squeeze=False)
+    colours = plt.cm.viridis(np.linspace(0.0, 0.9, NUM_VIEWPOINTS))
+    for axis, (condition, per_n) in zip(axes[0], diagrams.items()):
+        axis.plot([0, 1], [0, 1], color="grey", linestyle=":", linewidth=1)
+        for n, bins in enumerate(per_n, start=1):
+            if bins:
+                conf, acc, _ = np.asarray(bins).T
+                axis.plot(conf, acc, marker="o", markersize=3, color=colours[n - 1], label=f"{n} looks")
+        axis.set_title(f"{condition}: {agent}, fused belief")
+        axis.set_xlabel("confidence (top belief)")
+        axis.set_ylabel("accuracy")
+        axis.set_xlim(0, 1.02)
+        axis.set_ylim(0, 1.02)
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=7)
+    _save(figure, path)

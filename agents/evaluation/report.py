@@ -20,6 +20,58 @@ def _ablations(report: dict) -> list[str]:
             if name not in DEFAULT_AGENTS and spec["policy_dir"] is not None]
 
 
+def _frontier_lines(report: dict) -> list[str]:
+    frontier = report.get("frontier") or {}
+    if not frontier:
+        return []
+    lines = ["", "## Frontier: accuracy against the baselines' accuracy-vs-looks curve", "",
+             "The curve is the upper envelope of the baselines' (mean looks, accuracy) points (confidence-stop rows "
+             "NAME@C, POMCP budgets, all_views), linear between them. D = an agent's accuracy minus the curve at the "
+             "agent's own mean looks; its interval is a paired bootstrap over sequences (every resample recomputes "
+             "the agent and every baseline on the same resampled episodes). D > 0 with the interval above 0 means "
+             "above the frontier.", "",
+             "| condition | agent | accuracy | mean looks | curve at those looks | D [95% CI] | fewest-looks baseline at least as accurate |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for condition, agents in frontier.items():
+        for name, f in agents.items():
+            matched = ("none" if f["matched_baseline"] is None
+                       else f"{f['matched_baseline']} ({f['matched_baseline_mean_observations']:.2f} looks)")
+            lines.append(f"| {condition} | {name} | {f['accuracy']:.3f} | {f['mean_observations']:.2f} | "
+                         f"{f['curve_at_mean_observations']:.3f} | {f['accuracy_minus_curve']:+.3f} "
+                         f"[{f['ci'][0]:+.3f}, {f['ci'][1]:+.3f}] | {matched} |")
+    return lines
+
+
+def _paired_lines(report: dict) -> list[str]:
+    blocks = {c: b["paired_vs_proposed"] for c, b in report["conditions"].items() if "paired_vs_proposed" in b}
+    if not blocks:
+        return []
+    lines = ["", "## Paired differences: proposed minus each agent (same episodes, bootstrap over sequences)", "",
+             "| condition | other agent | accuracy difference [95% CI] | looks difference [95% CI] |",
+             "| --- | --- | --- | --- |"]
+    for condition, others in blocks.items():
+        for name, d in others.items():
+            a, m = d["accuracy"], d["mean_observations"]
+            lines.append(f"| {condition} | {name} | {a['difference']:+.3f} [{a['ci'][0]:+.3f}, {a['ci'][1]:+.3f}] | "
+                         f"{m['difference']:+.2f} [{m['ci'][0]:+.2f}, {m['ci'][1]:+.2f}] |")
+    return lines
+
+
+def _fusion_lines(protocol: dict) -> list[str]:
+    record = protocol.get("fusion")
+    if not record or "candidates" not in record:
+        return []
+    lines = ["", "## Fusion model (chosen on training-sector episodes)", "",
+             f"Chosen: `{record['chosen']}`, exponents per number of looks "
+             + ", ".join(f"{a:.3f}" for a in record["model"]["exponents"])
+             + f". Fitted on {record['episodes']} training-sector episodes ({record['groups']} sequences, out-of-fold "
+             "posteriors, all 8 looks in random order); held-out NLL from two folds over sequences:", "",
+             "| fusion | held-out NLL (mean over n = 1..8) |", "| --- | --- |"]
+    for kind, score in record["candidates"].items():
+        lines.append(f"| {kind} | {score['heldout_nll_mean']:.4f} |")
+    return lines
+
+
 def render_markdown(report: dict) -> str:
     """report.md: Table 1 (recognition), Table 2 (timing), ablations."""
     protocol = report["protocol"]
@@ -33,7 +85,10 @@ def render_markdown(report: dict) -> str:
         "",
         "## Table 1: recognition",
         "",
-        "| condition | agent | final accuracy [95% CI] | steps to 90% | mean looks | mean path [m] | ECE |",
+        "Intervals are 95% percentile bootstraps over turntable sequences (resampling sequences, keeping each "
+        "sequence's episodes); differences between agents are paired on the same episodes.",
+        "",
+        "| condition | agent | final accuracy [95% CI over sequences] | steps to 90% | mean looks | mean path [m] | ECE |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for condition, block in conditions.items():
@@ -55,6 +110,16 @@ def render_markdown(report: dict) -> str:
     for condition, block in conditions.items():
         for name, m in block["agents"].items():
             lines.append(f"| {condition} | {name} | " + " | ".join(f"{a:.3f}" for a in m["accuracy_by_observations"]) + " |")
+    lines += ["", "## Fused-belief ECE after n looks", "",
+              "| condition | agent | " + " | ".join(str(n) for n in range(1, NUM_VIEWPOINTS + 1)) + " |",
+              "| --- | --- | " + " | ".join("---" for _ in range(NUM_VIEWPOINTS)) + " |"]
+    for condition, block in conditions.items():
+        for name, m in block["agents"].items():
+            if "ece_by_observations" in m:
+                lines.append(f"| {condition} | {name} | " + " | ".join(f"{a:.3f}" for a in m["ece_by_observations"]) + " |")
+    lines += _frontier_lines(report)
+    lines += _paired_lines(report)
+    lines += _fusion_lines(protocol)
     ablations = _ablations(report)
     lines += ["", "## Ablations", ""]
     if ablations:
