@@ -31,20 +31,31 @@ from models.turntable import Task, TurntableDataset, read_gray
 from models.threads import set_torch_threads
 
 DEFAULT_PERTURBED_DRAWS = 8
+DEPLOY_MODES = ("full", "crossfit_adjacent")
+"""Which CNN answers for test frames: ``full``, the CNN fitted on every training frame; or
+``crossfit_adjacent``, the cross-fit CNN whose training half-sectors are the ones next to the
+frame (a test frame in the first half of its sector has the previous training sector's second
+half as nearest training frames, which cross-fit model 0 fitted). The latter is the model family
+that produced the training beliefs, at the same nearest-training-frame distance as ``full``."""
+DEFAULT_DEPLOY = "full"
 DEFAULT_OCCLUDED_DRAWS = 8
 """Occluded-arc draws per frame (models.augment.occluded_arc_look)."""
 PERTURBATION_SEED = 2024
 
 
 def _table_key(checkpoint: CNNCheckpoint, manifest_hash: str, perturbed_draws: int,
-               occluded_draws: int = DEFAULT_OCCLUDED_DRAWS) -> str:
+               occluded_draws: int = DEFAULT_OCCLUDED_DRAWS, deploy: str = DEFAULT_DEPLOY) -> str:
     digest = hashlib.sha256(checkpoint.content_hash().encode())
     digest.update(f"{manifest_hash}|{perturbed_draws}|{PERTURBATION_SEED}|occluded:{occluded_draws}".encode())
+    if deploy != DEFAULT_DEPLOY:
+        digest.update(f"|deploy:{deploy}".encode())
     return digest.hexdigest()[:16]
 
 
 def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draws: int = DEFAULT_PERTURBED_DRAWS,
-                     progress: bool = True, other_data: bool = False) -> LookTable:
+                     progress: bool = True, other_data: bool = False, deploy: str = DEFAULT_DEPLOY) -> LookTable:
+    if deploy not in DEPLOY_MODES:
+        raise ValueError(f"deploy must be one of {DEPLOY_MODES}, got {deploy!r}")
     path = cnn_checkpoint(cnn_dir)
     checkpoint = CNNCheckpoint.load(path)
     task = Task(checkpoint.train_config["grouping"], checkpoint.train_config["crop"])
@@ -83,6 +94,8 @@ def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draw
         # crossfit model f (models/train_cnn.py trains model f on fold 1 - f; frames of the
         # cross-fit guard band were in neither fit, so the model of their half held them out too).
         model_of_frame = np.where((partition == TRAIN) & same_data, fold, -1)
+        if deploy == "crossfit_adjacent" and same_data:
+            model_of_frame = np.where(same_data, fold, -1)
         logits = np.zeros((len(frames), draws, len(dataset.class_names)))
         with torch.inference_mode():
             for m, model in ((-1, deployed), *enumerate(folds)):
@@ -97,12 +110,12 @@ def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draw
             frame_paths=tuple(str(f.path) for f in frames), occluded_draws=DEFAULT_OCCLUDED_DRAWS))
     return LookTable(tuple(dataset.class_names), np.asarray(checkpoint.class_prior),
                      np.asarray(checkpoint.heldout_confusion), tuple(sequences),
-                     _table_key(checkpoint, manifest_hash, perturbed_draws))
+                     _table_key(checkpoint, manifest_hash, perturbed_draws, deploy=deploy))
 
 
 def load_or_build_look_table(cnn_dir: Path, data_dir: Path | None = None,
                              perturbed_draws: int = DEFAULT_PERTURBED_DRAWS, progress: bool = True,
-                             other_data: bool = False) -> LookTable:
+                             other_data: bool = False, deploy: str = DEFAULT_DEPLOY) -> LookTable:
     """The cached table of this checkpoint and data, built (and cached atomically) when missing."""
     cnn_dir = Path(cnn_dir)
     checkpoint = CNNCheckpoint.load(cnn_checkpoint(cnn_dir))
@@ -110,10 +123,10 @@ def load_or_build_look_table(cnn_dir: Path, data_dir: Path | None = None,
     if other_data:
         task = Task(checkpoint.train_config["grouping"], checkpoint.train_config["crop"])
         manifest_hash = TurntableDataset.open(resolve_data_dir(data_dir), task).manifest_hash()
-    key = _table_key(checkpoint, manifest_hash, perturbed_draws)
+    key = _table_key(checkpoint, manifest_hash, perturbed_draws, deploy=deploy)
     cache = cnn_dir / f"looks-{key}.npz"
     if cache.is_file():
         return LookTable.load(cache)
-    table = build_look_table(cnn_dir, data_dir, perturbed_draws, progress, other_data)
+    table = build_look_table(cnn_dir, data_dir, perturbed_draws, progress, other_data, deploy)
     table.save(cache)
     return table

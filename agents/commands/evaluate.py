@@ -40,6 +40,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="trained policy folder of an agent (default runs/demo/ppo/NAME for proposed and "
                              "model_free); a new NAME adds an ablation row, e.g. proposed_no_info=DIR")
     parser.add_argument("--seed", type=int, default=d.seed)
+    parser.add_argument("--deploy", choices=("full", "crossfit_adjacent"), default=d.deploy,
+                        help="CNN for test looks: fitted on all training frames, or the adjacent cross-fit CNN")
     parser.add_argument("--partition", choices=("test", "train"), default=d.partition,
                         help="test sectors (the report) or training sectors with out-of-fold posteriors "
                              "(the validation partition every choice is made on)")
@@ -68,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
         conditions=tuple(c for c in args.conditions.split(",") if c), stop_confidence=args.stop_confidence,
         pomcp_budgets=args.pomcp_budgets, stop_confidences=args.stop_confidences,
         live_timing_episodes=args.live_timing_episodes, rerun_dir=args.rerun_dir,
-        rerun_episodes=args.rerun_episodes, source=args.source, partition=args.partition)
+        rerun_episodes=args.rerun_episodes, source=args.source, partition=args.partition,
+        deploy=args.deploy)
     evaluate(config, table=source_table(args))
     print((Path(args.out) / "report.md").read_text())
     print(f"report: {Path(args.out) / 'report.json'}, {Path(args.out) / 'report.md'} and plots in {args.out}")

@@ -75,6 +75,9 @@ class EvaluateConfig:
     ``pomcp@BUDGET`` and the plot ``pomcp_budget.png`` of accuracy and decision time."""
     conditions: tuple[str, ...] = tuple(CONDITIONS)
     """Conditions to run (clean, perturbed, occluded_arc)."""
+    deploy: str = "full"
+    """Which CNN answers for test looks (models.look_table_builder.DEPLOY_MODES); training
+    looks are always out of fold, so policies and the fusion model do not depend on it."""
     partition: str = "test"
     """``test`` (the report) or ``train``: the same protocol on the training sectors with
     out-of-fold posteriors, the validation partition every choice is made on."""
@@ -297,7 +300,8 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
     if table is None:
         from models.look_table_builder import load_or_build_look_table
 
-        table = load_or_build_look_table(config.cnn_dir, data_dir=config.data_dir, progress=True)
+        table = load_or_build_look_table(config.cnn_dir, data_dir=config.data_dir, progress=True,
+                                         deploy=config.deploy)
         fusion_cache = config.cnn_dir
     if fusion is None:
         fusion, fusion_record = load_or_fit_fusion(table, fusion_cache)
