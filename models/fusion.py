@@ -22,7 +22,7 @@ two-fold split over sequences (:func:`select_fusion`): nothing here sees a test 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -62,12 +62,18 @@ class FusionModel:
     kind: str = "naive"
     exponents: tuple[float, ...] = (1.0,) * NUM_VIEWPOINTS
     """alpha_n for n = 1..8."""
+    outcome_repeat: float = 0.0
+    """Generative side of the same dependence, for planners that simulate looks: the probability
+    that a look's predicted class repeats the previous look's instead of being drawn afresh
+    (:func:`outcome_repeat_probability`)."""
 
     def __post_init__(self) -> None:
         if self.kind not in FUSION_KINDS:
             raise ValueError(f"unknown fusion kind {self.kind!r}; known: {FUSION_KINDS}")
         if len(self.exponents) != NUM_VIEWPOINTS:
             raise ValueError(f"a fusion model needs {NUM_VIEWPOINTS} exponents, got {len(self.exponents)}")
+        if not 0.0 <= self.outcome_repeat < 1.0:
+            raise ValueError(f"outcome_repeat must lie in [0, 1), got {self.outcome_repeat}")
         if not all(np.isfinite(a) and a > 0 for a in self.exponents):
             raise ValueError(f"fusion exponents must be positive and finite, got {self.exponents}")
 
@@ -87,11 +93,12 @@ class FusionModel:
         return np.log(np.maximum(np.asarray(belief, dtype=np.float64), TINY)) / self.exponent(looks)
 
     def to_json(self) -> dict:
-        return {"kind": self.kind, "exponents": list(self.exponents)}
+        return {"kind": self.kind, "exponents": list(self.exponents), "outcome_repeat": self.outcome_repeat}
 
     @classmethod
     def from_json(cls, data: dict) -> "FusionModel":
-        return cls(kind=data["kind"], exponents=tuple(float(a) for a in data["exponents"]))
+        return cls(kind=data["kind"], exponents=tuple(float(a) for a in data["exponents"]),
+                   outcome_repeat=float(data.get("outcome_repeat", 0.0)))
 
 
 NAIVE_FUSION = FusionModel()
@@ -163,6 +170,19 @@ def fusion_ece_by_looks(model: FusionModel, log_likelihoods: np.ndarray, labels:
     return out
 
 
+def outcome_repeat_probability(log_likelihoods: np.ndarray, labels: np.ndarray) -> float:
+    """rho with P(look i wrong | look i-1 wrong) = rho + (1 - rho) P(wrong): the share of a
+    repeated-outcome mixture that reproduces the observed run of errors (0 if errors are
+    independent or rarer after an error)."""
+    wrong = np.asarray(log_likelihoods).argmax(axis=-1) != np.asarray(labels)[:, None]
+    p_wrong = float(wrong.mean())
+    after = wrong[:, :-1]
+    if p_wrong <= 0 or p_wrong >= 1 or not after.any():
+        return 0.0
+    conditional = float(wrong[:, 1:][after].mean())
+    return float(np.clip((conditional - p_wrong) / (1.0 - p_wrong), 0.0, 0.99))
+
+
 def select_fusion(log_likelihoods: np.ndarray, labels: np.ndarray, groups: np.ndarray,
                   kinds: tuple[str, ...] = FUSION_KINDS) -> tuple[FusionModel, dict]:
     """Choose among ``kinds`` by held-out NLL (two folds over ``groups``, e.g. sequences: fit on
@@ -187,7 +207,8 @@ def select_fusion(log_likelihoods: np.ndarray, labels: np.ndarray, groups: np.nd
         nll_by_n /= len(labels)
         scores[kind] = {"heldout_nll_mean": float(nll_by_n.mean()), "heldout_nll_by_looks": nll_by_n.tolist()}
     best = min(kinds, key=lambda k: scores[k]["heldout_nll_mean"])
-    model = fit_fusion(best, log_likelihoods, labels)
+    model = replace(fit_fusion(best, log_likelihoods, labels),
+                    outcome_repeat=outcome_repeat_probability(log_likelihoods, labels))
     record = {
         "chosen": best, "model": model.to_json(), "candidates": scores,
         "episodes": int(len(labels)), "groups": int(unique.size),

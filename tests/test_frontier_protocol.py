@@ -212,3 +212,30 @@ def test_frontier_hand_case():
     assert entry["ci"][0] - 1e-9 <= 0.025 <= entry["ci"][1] + 1e-9
     assert entry["matched_baseline"] == "dear"
     assert set(out["agents"]) == {"agent"}
+
+
+def test_outcome_repeat_hand_case_and_pomcp_streams():
+    from agents.env import RewardWeights
+    from agents.policies.pomcp import PlanningBudget, POMCPPlanner
+    from models.fusion import outcome_repeat_probability
+
+    # 4 episodes x 3 looks, classes 2, label 0: wrong looks marked 1
+    wrong = np.array([[1, 1, 0], [0, 0, 0], [0, 1, 1], [0, 0, 0]])
+    looks = np.zeros((4, 3, 2))
+    looks[..., 1] = np.where(wrong == 1, 1.0, -1.0)
+    # P(wrong) = 4/12 = 1/3; three wrong looks have a successor (episode 0 looks 0 and 1,
+    # episode 2 look 1), two of those successors are wrong: rho = (2/3 - 1/3) / (2/3) = 1/2
+    assert outcome_repeat_probability(looks, np.zeros(4, dtype=int)) == pytest.approx(0.5)
+    confusion = np.array([[0.9, 0.1], [0.1, 0.9]])
+    belief = np.array([1.0, 0.0])
+    def streams(repeat):
+        planner = POMCPPlanner(confusion, 3.0, RewardWeights(), PlanningBudget(simulations=10),
+                               fusion=FusionModel("naive", (1.0,) * 8, outcome_repeat=repeat))
+        z = np.array(planner._draw_streams(np.cumsum(belief), np.random.default_rng(0))
+                     + planner._draw_streams(np.cumsum(belief), np.random.default_rng(1)))
+        first_wrong = z[:, :-1] == 1
+        return z.mean(), (z[:, 1:][first_wrong] == 1).mean()
+    p_ind, cond_ind = streams(0.0)
+    p_rep, cond_rep = streams(0.6)
+    assert abs(p_ind - 0.1) < 0.04 and abs(p_rep - 0.1) < 0.04  # marginal unchanged
+    assert cond_ind < 0.25 and cond_rep > 0.5  # errors come in runs

@@ -34,8 +34,10 @@ correlated, but mostly per sequence rather than per offset (README, "What these 
 a model of that needs a hidden nuisance (a "hard sequence" state), not a confusion matrix per
 offset. The planner's beliefs carry the dependence the env's fusion model learnt (the tempered
 exponents discount agreeing looks exactly as the env does), so planning cannot exploit an
-over-confidence the env does not have; the simulated outcomes z themselves are still drawn
-independently given the class.
+over-confidence the env does not have; and the simulated outcomes carry the dependence too:
+with the fusion model's ``outcome_repeat`` probability (fitted on training-sector episodes as
+(P(wrong | previous wrong) - P(wrong)) / (1 - P(wrong))) a simulated look repeats the previous
+one's outcome, so a wrong outcome tends to be followed by the same wrong outcome.
 
 The root belief is the env's real belief (``DecisionState.belief``, the shared update of
 :func:`models.belief.update_belief` over the CNN's soft posteriors). Inside the tree beliefs
@@ -262,11 +264,18 @@ class POMCPPlanner:
 
     def _draw_streams(self, cumulative_belief: np.ndarray, rng: np.random.Generator) -> list[list[int]]:
         """``_BATCH`` random streams: a class x ~ b_root each, and the outcome z ~ C[x, :] of
-        every look a simulation can take."""
+        every look a simulation can take; with the fusion model's ``outcome_repeat``
+        probability a look repeats the previous look's outcome instead (each outcome's marginal
+        stays C[x, :], but errors come in runs, as they do within one sequence)."""
         states = np.minimum(np.searchsorted(cumulative_belief, rng.random(_BATCH), side="right"),
                             self.num_classes - 1)
         draws = rng.random((_BATCH, NUM_VIEWPOINTS - 1))
-        return (draws[:, :, None] > self._cumulative[states][:, None, :]).sum(axis=2).tolist()
+        outcomes = (draws[:, :, None] > self._cumulative[states][:, None, :]).sum(axis=2)
+        if self.fusion.outcome_repeat > 0:
+            repeat = rng.random((_BATCH, NUM_VIEWPOINTS - 1)) < self.fusion.outcome_repeat
+            for i in range(1, NUM_VIEWPOINTS - 1):
+                outcomes[:, i] = np.where(repeat[:, i], outcomes[:, i - 1], outcomes[:, i])
+        return outcomes.tolist()
 
     def _simulate(self, root: int, action: int, looks: list[int]) -> None:
         """One simulation that starts with ``action`` at the root; ``looks[i]`` is the outcome
