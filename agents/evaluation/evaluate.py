@@ -183,6 +183,8 @@ def draw_episodes(table: LookTable, count: int, condition: Condition | float,
     return [sampler.sample_episode(rng) for _ in range(count)]
 
 
+FIRST_LOOK = "first_look"
+"""Curve point of the frontier: declare after the first look (1 look, the same for every agent)."""
 RELIABILITY_AGENT = "all_views"
 """Agent whose episodes give the reliability diagrams (it fuses every look, so every n has every episode)."""
 BASELINE_AGENTS = ("greedy_eig", "random", "sweep", "all_views", "pomcp")
@@ -339,6 +341,7 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
             if name == RELIABILITY_AGENT:
                 results[name]["reliability_by_observations"] = reliability_by_observations(logs)
             correct[name] = np.array([log.correct for log in logs], dtype=np.float64)
+            first_look_correct = np.array([log.predictions[0] == log.label for log in logs], dtype=np.float64)
             looks[name] = np.array([log.looks for log in logs], dtype=np.float64)
             if config.rerun_dir is not None:
                 env = ActiveFLSEnv(table, partition=config.partition, radius_m=config.radius_m, reward=config.reward,
@@ -348,6 +351,12 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None,
                 trajectory = (name, logs)
         block = {"agents": results}
         baselines = [n for n in agents if _is_baseline(n)]
+        if baselines:
+            # every agent's first look is the same, so "declare after the first look" is a
+            # point every baseline reaches: the curve's left end at 1 look
+            correct[FIRST_LOOK] = first_look_correct
+            looks[FIRST_LOOK] = np.ones(len(specs))
+            baselines.append(FIRST_LOOK)
         if baselines and any(not _is_baseline(n) for n in agents):
             statement = frontier_statement(correct, looks, groups, baselines,
                                            np.random.default_rng([config.seed, c_key, 3]))

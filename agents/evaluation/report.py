@@ -26,7 +26,7 @@ def _frontier_lines(report: dict) -> list[str]:
         return []
     lines = ["", "## Frontier: accuracy against the baselines' accuracy-vs-looks curve", "",
              "The curve is the upper envelope of the baselines' (mean looks, accuracy) points (confidence-stop rows "
-             "NAME@C, POMCP budgets, all_views), linear between them. D = an agent's accuracy minus the curve at the "
+             "NAME@C, POMCP budgets, all_views, and `first_look`: declaring after the first look, which every agent can), linear between them. D = an agent's accuracy minus the curve at the "
              "agent's own mean looks; its interval is a paired bootstrap over sequences (every resample recomputes "
              "the agent and every baseline on the same resampled episodes). D > 0 with the interval above 0 means "
              "above the frontier.", "",
