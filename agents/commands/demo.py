@@ -40,7 +40,7 @@ class Preset:
     """Test episodes per condition."""
     pomcp_budgets: tuple[str, ...] = ("50", "200", "800")
     """POMCP rows: simulations per decision (or "NNms")."""
-    stop_confidences: tuple[float, ...] = (0.95, 0.99, 0.999)
+    stop_confidences: tuple[float, ...] = (0.7, 0.8, 0.9, 0.95, 0.99, 0.999)
     """Extra rows of the confidence-stop baselines (``sweep@0.99`` ...): the PPO policies choose
     when to stop, so they are compared with each baseline's accuracy/looks curve, not one point."""
 
