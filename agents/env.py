@@ -249,9 +249,7 @@ class ActiveFLSEnv(gym.Env):
         self.fusion = fusion if fusion is not None else NAIVE_FUSION
 
         code = PARTITIONS.index(partition)
-        self._frames = [np.flatnonzero((s.partition == code)
-                                       & ((code != TRAIN) | (crossfit_member(s.azimuth_deg) != NO_FOLD)))
-                        for s in table.sequences]
+        self._frames = [self._episode_frames(s, code) for s in table.sequences]
         self._sequences = [i for i, f in enumerate(self._frames) if f.size > 0]
         if not self._sequences:
             raise ValueError(f"no sequence has frames in partition {partition!r}")
@@ -279,6 +277,18 @@ class ActiveFLSEnv(gym.Env):
         self._orientation = 0.0
         self._aspect = (1.0, 0.0)
         self._done = True
+
+    @staticmethod
+    def _episode_frames(sequence: SequenceLooks, code: int) -> np.ndarray:
+        """Frames of ``sequence`` in the partition ``code`` that episodes may show: training
+        episodes skip the cross-fit guard band, unless that would leave the sequence without
+        frames (sparse synthetic sets whose training frames all sit mid-sector)."""
+        frames = np.flatnonzero(sequence.partition == code)
+        if code == TRAIN:
+            outside = frames[crossfit_member(sequence.azimuth_deg[frames]) != NO_FOLD]
+            if outside.size:
+                return outside
+        return frames
 
     # ----------------------------------------------------------------- episode protocol
     def sample_episode(self, rng: np.random.Generator) -> EpisodeSpec:

@@ -174,7 +174,7 @@ def test_evaluate_records_k_episodes_per_agent_and_condition(table, tmp_path):
                             rerun_dir=tmp_path / "rrd", rerun_episodes=2)
     evaluate(config, table=table)
     names = sorted(p.name for p in (tmp_path / "rrd").iterdir())
-    assert len(names) == 2 * 2 * 2
-    for condition in ("clean", "perturbed"):
+    assert len(names) == 3 * 2 * 2  # conditions x agents x episodes
+    for condition in ("clean", "perturbed", "occluded-arc"):
         for agent in ("sweep", "random"):
             assert sum(n.startswith(f"{condition}_{agent}_ep") for n in names) == 2
