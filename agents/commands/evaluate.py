@@ -44,6 +44,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="trained policy folder of an agent (default runs/demo/ppo/NAME for proposed and "
                              "model_free); a new NAME adds an ablation row, e.g. proposed_no_info=DIR")
     parser.add_argument("--seed", type=SEED, default=d.seed, help="draws the episodes and seeds the agents")
+    parser.add_argument("--deploy", choices=("full", "crossfit_adjacent"), default=d.deploy,
+                        help="CNN for test looks: fitted on all training frames, or the adjacent cross-fit CNN")
+    parser.add_argument("--partition", choices=("test", "train"), default=d.partition,
+                        help="test sectors (the report) or training sectors with out-of-fold posteriors "
+                             "(the validation partition every choice is made on)")
     parser.add_argument("--conditions", default=",".join(d.conditions), help=f"subset of {','.join(CONDITIONS)}")
     parser.add_argument("--stop-confidence", type=STOP_CONFIDENCE, default=d.stop_confidence,
                         help="confidence stop of random, sweep and greedy_eig")
@@ -72,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
         conditions=tuple(c for c in args.conditions.split(",") if c), stop_confidence=args.stop_confidence,
         pomcp_budgets=args.pomcp_budgets, stop_confidences=args.stop_confidences,
         live_timing_episodes=args.live_timing_episodes, rerun_dir=args.rerun_dir,
-        rerun_episodes=args.rerun_episodes, source=args.source)
+        rerun_episodes=args.rerun_episodes, source=args.source, partition=args.partition,
+        deploy=args.deploy)
     table = source_table(args)
     with make_executor(args) as executor:
         evaluate(config, table=table, executor=executor)

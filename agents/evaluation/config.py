@@ -39,7 +39,13 @@ class EvaluateConfig:
     """POMCP budgets per decision (``"200"`` simulations or ``"20ms"``): each adds an agent
     ``pomcp@BUDGET`` and the plot ``pomcp_budget.png`` of accuracy and decision time."""
     conditions: tuple[str, ...] = tuple(CONDITIONS)
-    """Conditions to run (clean, perturbed)."""
+    """Conditions to run (clean, perturbed, occluded_arc)."""
+    deploy: str = "full"
+    """Which CNN answers for test looks (models.look_table_builder.DEPLOY_MODES); training
+    looks are always out of fold, so policies and the fusion model do not depend on it."""
+    partition: str = "test"
+    """``test`` (the report) or ``train``: the same protocol on the training sectors with
+    out-of-fold posteriors, the validation partition every choice is made on."""
     radius_m: float = VIEWPOINT_RADIUS_M
     """Radius of the viewpoint circle (path lengths)."""
     reward: RewardWeights = field(default_factory=RewardWeights)
@@ -73,6 +79,8 @@ class EvaluateConfig:
             raise ValueError("episodes_per_task must be positive")
         if self.rerun_episodes < 0:
             raise ValueError("rerun_episodes must be >= 0")
+        if self.partition not in ("test", "train"):
+            raise ValueError(f"partition must be test or train, got {self.partition!r}")
         unknown = set(self.conditions) - set(CONDITIONS)
         if unknown:
             raise ValueError(f"unknown conditions {sorted(unknown)}; known: {list(CONDITIONS)}")

@@ -31,19 +31,21 @@ from typing import Any, Protocol
 import numpy as np
 
 from agents.env import ActiveFLSEnv, EpisodeSpec
-from agents.executors import Executor, LocalExecutor
 from agents.episode import EpisodeRecord, play_episode
 from agents.evaluation.config import EvaluateConfig
-from agents.evaluation.metrics import EpisodeLog, summarize
-from agents.evaluation.plots import (plot_accuracy_curves, plot_accuracy_vs_looks, plot_budget_curve, plot_timing,
-                                     plot_trajectories)
+from agents.evaluation.metrics import (EpisodeLog, frontier_statement, paired_difference, reliability_by_observations,
+                                      summarize)
+from agents.evaluation.plots import (plot_accuracy_curves, plot_accuracy_vs_looks, plot_budget_curve, plot_reliability,
+                                     plot_timing, plot_trajectories)
 from agents.evaluation.report import render_markdown
+from agents.executors import Executor, LocalExecutor
 from agents.policies.base import Agent, AgentContext
 from agents.policies.registry import make_agent
+from models.fusion import FusionModel
 from models.io import ensure_writable_dir, write_atomic
 from models.look_table import LookTable, SequenceLooks
 from models.paths import cnn_checkpoint, resolve_data_dir
-from models.protocol import CONDITIONS
+from models.protocol import CONDITIONS, Condition
 from models.threads import set_torch_threads
 
 
@@ -76,11 +78,27 @@ class LiveLookSource:
         return observation.posterior, float(observation.orientation_deg)
 
 
-def draw_episodes(table: LookTable, count: int, perturbed_probability: float,
-                  rng: np.random.Generator) -> list[EpisodeSpec]:
-    """Test episodes under the sector protocol."""
-    sampler = ActiveFLSEnv(table, partition="test", perturbed_probability=perturbed_probability)
+def draw_episodes(table: LookTable, count: int, condition: Condition | float,
+                  rng: np.random.Generator, partition: str = "test") -> list[EpisodeSpec]:
+    """Episodes of ``partition`` under the sector protocol and ``condition`` (a float is a
+    perturbed share)."""
+    if not isinstance(condition, Condition):
+        condition = Condition(perturbed_probability=float(condition))
+    sampler = ActiveFLSEnv(table, partition=partition, perturbed_probability=condition.perturbed_probability,
+                           arc_probability=condition.arc_probability)
     return [sampler.sample_episode(rng) for _ in range(count)]
+
+
+FIRST_LOOK = "first_look"
+"""Curve point of the frontier: declare after the first look (1 look, the same for every agent)."""
+RELIABILITY_AGENT = "all_views"
+"""Agent whose episodes give the reliability diagrams (it fuses every look, so every n has every episode)."""
+BASELINE_AGENTS = ("greedy_eig", "random", "sweep", "all_views", "pomcp")
+"""Agents (and their NAME@VALUE rows) that make up the baselines' accuracy-vs-looks curve."""
+
+
+def _is_baseline(name: str) -> bool:
+    return name.partition("@")[0] in BASELINE_AGENTS
 
 
 def _record_episodes(config: EvaluateConfig, condition: str, name: str, env: ActiveFLSEnv, agent: Agent,
@@ -125,40 +143,41 @@ def _timed_runs(env: ActiveFLSEnv, agent: Agent, episodes: list[tuple[EpisodeSpe
     return [play_episode(env, agent, spec, seed) for spec, seed in episodes]
 
 
-def _play_shard(shared: tuple[EvaluateConfig, LookTable], task: tuple[str, list[tuple[EpisodeSpec, int]]]
-                ) -> tuple[list[EpisodeLog], list[float], list[float]]:
+def _play_shard(shared: tuple[EvaluateConfig, LookTable, FusionModel],
+                task: tuple[str, list[tuple[EpisodeSpec, int]]]) -> tuple[list[EpisodeLog], list[float], list[float]]:
     """The task of one shard (executor seam): agent ``name`` on the given episodes from the table,
     after ``warmup_episodes`` untimed ones; its logs, step and episode times. Every episode is
     seeded by its own seed, so a shard's logs do not depend on which worker plays it or on the
     other shards."""
-    config, table = shared
+    config, table, fusion = shared
     name, episodes = task
     set_torch_threads(1)
-    agent = make_agent(name, replace(_context(config, table), policy_dir=config.policy_dir(name)))
-    env = ActiveFLSEnv(table, partition="test", radius_m=config.radius_m, reward=config.reward, **agent.env_options)
+    agent = make_agent(name, replace(_context(config, table, fusion), policy_dir=config.policy_dir(name)))
+    env = ActiveFLSEnv(table, partition=config.partition, radius_m=config.radius_m, reward=config.reward,
+                       fusion=fusion, **agent.env_options)
     records = _timed_runs(env, agent, episodes, config.warmup_episodes)
     return ([record.log() for record in records], [ms for record in records for ms in record.step_ms],
             [record.episode_ms for record in records])
 
 
 def _live_times(config: EvaluateConfig, table: LookTable, agent: Agent, episodes: list[tuple[EpisodeSpec, int]],
-                live: LiveLookSource) -> tuple[list[float], list[float]]:
+                live: LiveLookSource, fusion: FusionModel) -> tuple[list[float], list[float]]:
     """Step and episode times of the first ``live_timing_episodes`` episodes, looks run live."""
-    live_env = ActiveFLSEnv(table, partition="test", radius_m=config.radius_m, reward=config.reward,
-                            look_source=live, **agent.env_options)
+    live_env = ActiveFLSEnv(table, partition=config.partition, radius_m=config.radius_m, reward=config.reward,
+                            look_source=live, fusion=fusion, **agent.env_options)
     timed = _timed_runs(live_env, agent, episodes[:config.live_timing_episodes], config.warmup_episodes)
     return [ms for record in timed for ms in record.step_ms], [record.episode_ms for record in timed]
 
 
-def _context(config: EvaluateConfig, table: LookTable) -> AgentContext:
+def _context(config: EvaluateConfig, table: LookTable, fusion: FusionModel) -> AgentContext:
     return AgentContext(table=table, radius_m=config.radius_m, reward=config.reward,
-                        stop_confidence=config.stop_confidence)
+                        stop_confidence=config.stop_confidence, fusion=fusion)
 
 
 def _protocol(config: EvaluateConfig, table: LookTable, agents: dict[str, Agent], timing_source: str) -> dict:
     return {
         "split": "sector", "source": config.source, "episodes": config.episodes, "seed": config.seed,
-        "partition": "test", "table_key": table.key, "timing_source": timing_source,
+        "partition": config.partition, "table_key": table.key, "timing_source": timing_source,
         "config": json.loads(json.dumps(asdict(config), default=str)),
         "agents": {name: {"env_options": agent.env_options, "training": getattr(agent, "training", None),
                           "policy_dir": None if config.policy_dir(name) is None else str(config.policy_dir(name))}
@@ -179,68 +198,122 @@ def _write_outputs(config: EvaluateConfig, report: dict, table: LookTable,
         name, logs = trajectory
         plot_trajectories([(f"{name}: {t}", log) for t, log in _pick_trajectories(logs)],
                           table.class_names, out_dir / "trajectories.png")
+    diagrams = {c: v["agents"][RELIABILITY_AGENT]["reliability_by_observations"] for c, v in report["conditions"].items()
+                if RELIABILITY_AGENT in v["agents"]}
+    if diagrams:
+        plot_reliability(diagrams, out_dir / "reliability.png", RELIABILITY_AGENT)
     if config.pomcp_budgets:
         plot_budget_curve(results, config.budget_agents, out_dir / "pomcp_budget.png")
 
 
-def evaluate(config: EvaluateConfig, table: LookTable | None = None,
-             perception: Perceiver | None = None, executor: Executor | None = None) -> dict:
+def _comparisons(config: EvaluateConfig, c_key: int, agents: dict[str, Agent], specs: list[EpisodeSpec],
+                 logs: dict[str, list[EpisodeLog]]) -> tuple[dict, dict | None]:
+    """The condition's frontier statement and the paired differences of ``proposed`` against every
+    other agent, both bootstrapped over sequences on the same episodes."""
+    groups = np.array([spec.sequence_index for spec in specs])
+    correct = {name: np.array([log.correct for log in agent_logs], dtype=np.float64) for name, agent_logs in logs.items()}
+    looks = {name: np.array([log.looks for log in agent_logs], dtype=np.float64) for name, agent_logs in logs.items()}
+    block: dict = {}
+    statement = None
+    baselines = [n for n in agents if _is_baseline(n)]
+    if baselines:
+        # every agent's first look is the same, so "declare after the first look" is a point every
+        # baseline reaches: the curve's left end at 1 look
+        first = next(iter(logs.values()))
+        correct[FIRST_LOOK] = np.array([log.predictions[0] == log.label for log in first], dtype=np.float64)
+        looks[FIRST_LOOK] = np.ones(len(specs))
+        baselines.append(FIRST_LOOK)
+    if baselines and any(not _is_baseline(n) for n in agents):
+        statement = frontier_statement(correct, looks, groups, baselines, np.random.default_rng([config.seed, c_key, 3]))
+        block["frontier_curve"] = statement["curve"]
+    if "proposed" in agents:
+        block["paired_vs_proposed"] = {
+            other: {"accuracy": paired_difference(correct["proposed"], correct[other], groups,
+                                                  np.random.default_rng([config.seed, c_key, 4])),
+                    "mean_observations": paired_difference(looks["proposed"], looks[other], groups,
+                                                           np.random.default_rng([config.seed, c_key, 5]))}
+            for other in agents if other != "proposed"}
+    return block, None if statement is None else statement["agents"]
+
+
+def evaluate(config: EvaluateConfig, table: LookTable | None = None, perception: Perceiver | None = None,
+             fusion: FusionModel | None = None, executor: Executor | None = None) -> dict:
     """Run every agent on the same episodes in each condition; write and return the report.
 
     ``table`` overrides the cached look table of ``config.cnn_dir`` (tests pass a synthetic
-    one); ``perception`` overrides loading the checkpoint of ``config.cnn_dir`` for live timing.
-    The table runs are tasks of ``episodes_per_task`` episodes of one agent (:func:`_play_shard`)
-    on ``executor`` (default: this process; the table goes through Ray's object store once);
-    live timing always runs here, in this process, after them.
+    one); ``perception`` overrides loading the checkpoint of ``config.cnn_dir`` for live timing;
+    ``fusion`` overrides the fusion model fitted on the table's training looks. The table runs are
+    tasks of ``episodes_per_task`` episodes of one agent (:func:`_play_shard`) on ``executor``
+    (default: this process; the table goes through Ray's object store once); live timing always
+    runs here, in this process, after them.
     """
+    from agents.training.fusion import load_or_fit_fusion
+
     set_torch_threads(1)
     ensure_writable_dir(config.out_dir, "the report")  # fail before the run, not after it
     if config.rerun_dir is not None:
         ensure_writable_dir(config.rerun_dir, "recordings")
+    fusion_cache = None
     if table is None:
         from models.look_table_builder import load_or_build_look_table
 
         config = replace(config, data_dir=resolve_data_dir(config.data_dir))  # the report names the folder used
-        table = load_or_build_look_table(config.cnn_dir, data_dir=config.data_dir, progress=True)
+        table = load_or_build_look_table(config.cnn_dir, data_dir=config.data_dir, progress=True,
+                                         deploy=config.deploy)
+        fusion_cache = config.cnn_dir
+    if fusion is None:
+        fusion, fusion_record = load_or_fit_fusion(table, fusion_cache)
+    else:
+        fusion_record = {"model": fusion.to_json(), "given": True}
     if perception is None and config.live_timing_episodes > 0:
         perception = _load_perception(config)
-    context = _context(config, table)
+    context = _context(config, table, fusion)
     agents = {name: make_agent(name, replace(context, policy_dir=config.policy_dir(name)))
               for name in config.all_agents}
     live = LiveLookSource(perception, table) if perception is not None else None
     report = {"protocol": _protocol(config, table, agents, "live" if live is not None else "table"),
-              "conditions": {}}
+              "conditions": {}, "frontier": {}}
+    report["protocol"]["fusion"] = fusion_record
     episodes = {}
-    for c_index, condition in enumerate(config.conditions):
+    for condition in config.conditions:
+        c_key = list(CONDITIONS).index(condition)  # seeds per condition name, not per position
         specs = draw_episodes(table, config.episodes, CONDITIONS[condition],
-                              np.random.default_rng([config.seed, c_index]))
-        seeds = [int(s) for s in np.random.default_rng([config.seed, c_index, 1]).integers(2**31, size=len(specs))]
+                              np.random.default_rng([config.seed, c_key]), config.partition)
+        seeds = [int(s) for s in np.random.default_rng([config.seed, c_key, 1]).integers(2**31, size=len(specs))]
         episodes[condition] = list(zip(specs, seeds))
     size = config.episodes_per_task
     keys = [(condition, name, start) for condition in config.conditions for name in agents
             for start in range(0, config.episodes, size)]
     tasks = [(name, episodes[condition][start:start + size]) for condition, name, start in keys]
-    shards = (executor or LocalExecutor()).map(_play_shard, tasks, shared=(config, table), desc="evaluate",
+    shards = (executor or LocalExecutor()).map(_play_shard, tasks, shared=(config, table, fusion), desc="evaluate",
                                                weights=[len(e) for _, e in tasks], unit="episode")
     trajectory_agent = config.trajectory_agent if config.trajectory_agent in agents else next(iter(agents))
     trajectory = None
     for condition in config.conditions:
-        results = {}
+        c_key = list(CONDITIONS).index(condition)
+        specs, seeds = (list(x) for x in zip(*episodes[condition]))
+        results, logs_by_agent = {}, {}
         for name, agent in agents.items():
             mine = [shard for key, shard in zip(keys, shards) if key[:2] == (condition, name)]
             logs = [log for shard in mine for log in shard[0]]
             step_ms = [ms for shard in mine for ms in shard[1]]
             episode_ms = [ms for shard in mine for ms in shard[2]]
             if live is not None:
-                step_ms, episode_ms = _live_times(config, table, agent, episodes[condition], live)
-            results[name] = summarize(logs, step_ms, episode_ms, report["protocol"]["timing_source"])
+                step_ms, episode_ms = _live_times(config, table, agent, episodes[condition], live, fusion)
+            results[name] = summarize(logs, step_ms, episode_ms, report["protocol"]["timing_source"],
+                                      np.random.default_rng([config.seed, c_key, 2]))
+            if name == RELIABILITY_AGENT:
+                results[name]["reliability_by_observations"] = reliability_by_observations(logs)
+            logs_by_agent[name] = logs
             if config.rerun_dir is not None:
-                env = ActiveFLSEnv(table, partition="test", radius_m=config.radius_m, reward=config.reward,
-                                   **agent.env_options)
-                specs, seeds = zip(*episodes[condition])
-                _record_episodes(config, condition, name, env, agent, table, list(specs), list(seeds))
+                env = ActiveFLSEnv(table, partition=config.partition, radius_m=config.radius_m, reward=config.reward,
+                                   fusion=fusion, **agent.env_options)
+                _record_episodes(config, condition, name, env, agent, table, specs, seeds)
             if condition == "clean" and name == trajectory_agent:
                 trajectory = (name, logs)
-        report["conditions"][condition] = {"agents": results}
+        block, frontier = _comparisons(config, c_key, agents, specs, logs_by_agent)
+        report["conditions"][condition] = {"agents": results, **block}
+        if frontier is not None:
+            report["frontier"][condition] = frontier
     _write_outputs(config, report, table, trajectory)
     return report
