@@ -189,6 +189,93 @@ def _evaluation_views(frames: FrameSet, idx: np.ndarray, kind: str) -> list[np.n
     return views
 
 
+@dataclass
+class _Fitted:
+    """The deployed CNN and what the frames it did not fit say about it (calibration inputs)."""
+
+    final: FitResult
+    final_epochs: int
+    crossfit_states: list[dict]
+    heldout_idx: np.ndarray
+    heldout_logits: np.ndarray
+    heldout_logits_perturbed: np.ndarray
+    heldout_distance: np.ndarray
+
+
+def _fit_crossfitted(frames: FrameSet, train_idx: np.ndarray, num_classes: int, config: CNNTrainConfig) -> _Fitted:
+    """Sector split: two cross-fit CNNs give held-out outputs and the epoch budget; the deployed
+    CNN fits every training frame for their mean best epoch."""
+    best_epochs, states, held, logits, logits_perturbed, distance = [], [], [], [], [], []
+    for fold in (0, 1):
+        # model `fold` fits the other fold and holds this one out; frames of the cross-fit
+        # guard band (NO_FOLD) are in neither, so held-out frames sit as far from the
+        # model's training frames as test frames sit from the training sectors
+        fit_idx = train_idx[frames.fold[train_idx] == 1 - fold]
+        held_idx = train_idx[frames.fold[train_idx] == fold]
+        result = fit(frames, fit_idx, held_idx, num_classes, config, config.seed * 10 + fold, desc=f"cross-fit {fold}")
+        best_epochs.append(result.best_epoch)
+        states.append(result.model.state_dict())
+        held.append(held_idx)
+        logits.append(predict_logits(result.model, _evaluation_views(frames, held_idx, "clean")))
+        logits_perturbed.append(predict_logits(result.model, _evaluation_views(frames, held_idx, "perturbed")))
+        distance.append(_nearest_training_distance(frames, held_idx, fit_idx))
+    final_epochs = int(round(np.mean(best_epochs)))
+    final = fit(frames, train_idx, None, num_classes, config, config.seed * 10 + 7, epochs=final_epochs, desc="deployed cnn")
+    return _Fitted(final, final_epochs, states, np.concatenate(held), np.concatenate(logits),
+                   np.concatenate(logits_perturbed), np.concatenate(distance))
+
+
+def _fit_with_validation(frames: FrameSet, train_idx: np.ndarray, num_classes: int, config: CNNTrainConfig) -> _Fitted:
+    """Legacy random split: one CNN, early-stopped and calibrated on the validation frames."""
+    val_idx = np.flatnonzero(frames.partition == VAL)
+    final = fit(frames, train_idx, val_idx, num_classes, config, config.seed * 10 + 7, desc="cnn")
+    return _Fitted(final, final.best_epoch, [], val_idx,
+                   predict_logits(final.model, _evaluation_views(frames, val_idx, "clean")),
+                   predict_logits(final.model, _evaluation_views(frames, val_idx, "perturbed")),
+                   _nearest_training_distance(frames, val_idx, train_idx))
+
+
+def _test_figures(frames: FrameSet, fitted: _Fitted, train_idx: np.ndarray, test_idx: np.ndarray,
+                  temperature: float, class_names: tuple[str, ...]) -> dict:
+    """Single-look figures on the test frames (clean, perturbed, re-cropped), reported, never tuned on."""
+    test_labels = frames.labels[test_idx]
+    logits = {kind: predict_logits(fitted.final.model, _evaluation_views(frames, test_idx, kind))
+              for kind in ("clean", "perturbed", "recropped")}
+    calibrated = {kind: softmax(v, temperature) for kind, v in logits.items()}
+    accuracy = {kind: float((p.argmax(1) == test_labels).mean()) for kind, p in calibrated.items()}
+    confusion = confusion_counts(test_labels, calibrated["clean"].argmax(1), len(class_names))
+    test_distance = _nearest_training_distance(frames, test_idx, train_idx)
+    correct = calibrated["clean"].argmax(1) == test_labels
+    by_distance = {}
+    for lo, hi in ((0, 4), (4, 8), (8, 12), (12, 16), (16, 25), (25, 50)):
+        sel = (test_distance >= lo) & (test_distance < hi)
+        if sel.any():
+            by_distance[f"{lo}-{hi}"] = {"frames": int(sel.sum()), "accuracy": float(correct[sel].mean())}
+    return {
+        "test_accuracy": accuracy["clean"],
+        "test_accuracy_perturbed": accuracy["perturbed"],
+        "test_accuracy_recropped": accuracy["recropped"],
+        "shortcut_size_only_accuracy": _size_shortcut_accuracy(frames, train_idx, test_idx),
+        "test_nll": nll(calibrated["clean"], test_labels),
+        "test_nll_perturbed": nll(calibrated["perturbed"], test_labels),
+        "ece_before": expected_calibration_error(softmax(logits["clean"]), test_labels),
+        "ece_after": expected_calibration_error(calibrated["clean"], test_labels),
+        "ece_perturbed_before": expected_calibration_error(softmax(logits["perturbed"]), test_labels),
+        "ece_perturbed_after": expected_calibration_error(calibrated["perturbed"], test_labels),
+        "temperature": temperature,
+        "angular_distance_to_training_deg": {
+            "test_median": float(np.nanmedian(test_distance)),
+            "heldout_median": float(np.nanmedian(fitted.heldout_distance)),
+            "test_p10_p90": [float(v) for v in np.nanpercentile(test_distance, [10, 90])],
+            "heldout_p10_p90": [float(v) for v in np.nanpercentile(fitted.heldout_distance, [10, 90])],
+        },
+        "test_accuracy_by_distance_deg": by_distance,
+        "per_class_accuracy": {name: float(confusion[c, c] / max(1, confusion[c].sum()))
+                               for c, name in enumerate(class_names)},
+        "confusion": confusion.tolist(),
+    }
+
+
 def train_cnn(config: CNNTrainConfig, data_dir: Path, out_dir: Path) -> dict:
     """Train, calibrate and evaluate; write ``out_dir/cnn.pt`` and ``out_dir/cnn_report.json``."""
     started = time.perf_counter()
@@ -199,99 +286,33 @@ def train_cnn(config: CNNTrainConfig, data_dir: Path, out_dir: Path) -> dict:
     num_classes = len(dataset.class_names)
     train_idx = np.flatnonzero(frames.partition == TRAIN)
     test_idx = np.flatnonzero(frames.partition == TEST)
-    crossfit_states, heldout = [], {"idx": [], "logits": [], "logits_perturbed": []}
-
-    if config.split == "sector":
-        best_epochs = []
-        for fold in (0, 1):
-            # model `fold` fits the other fold and holds this one out; frames of the cross-fit
-            # guard band (NO_FOLD) are in neither, so held-out frames sit as far from the
-            # model's training frames as test frames sit from the training sectors
-            fit_idx = train_idx[frames.fold[train_idx] == 1 - fold]
-            held_idx = train_idx[frames.fold[train_idx] == fold]
-            result = fit(frames, fit_idx, held_idx, num_classes, config, config.seed * 10 + fold, desc=f"cross-fit {fold}")
-            best_epochs.append(result.best_epoch)
-            crossfit_states.append(result.model.state_dict())
-            heldout["idx"].append(held_idx)
-            heldout["logits"].append(predict_logits(result.model, _evaluation_views(frames, held_idx, "clean")))
-            heldout["logits_perturbed"].append(predict_logits(result.model, _evaluation_views(frames, held_idx, "perturbed")))
-        final_epochs = int(round(np.mean(best_epochs)))
-        final = fit(frames, train_idx, None, num_classes, config, config.seed * 10 + 7, epochs=final_epochs, desc="deployed cnn")
-        heldout_idx = np.concatenate(heldout["idx"])
-        heldout_logits = np.concatenate(heldout["logits"])
-        heldout_logits_perturbed = np.concatenate(heldout["logits_perturbed"])
-        heldout_distance = np.concatenate([
-            _nearest_training_distance(frames, held, train_idx[frames.fold[train_idx] == 1 - fold])
-            for fold, held in enumerate(heldout["idx"])])
-    else:
-        val_idx = np.flatnonzero(frames.partition == VAL)
-        final = fit(frames, train_idx, val_idx, num_classes, config, config.seed * 10 + 7, desc="cnn")
-        final_epochs = final.best_epoch
-        heldout_idx = val_idx
-        heldout_logits = predict_logits(final.model, _evaluation_views(frames, val_idx, "clean"))
-        heldout_logits_perturbed = predict_logits(final.model, _evaluation_views(frames, val_idx, "perturbed"))
-        heldout_distance = _nearest_training_distance(frames, val_idx, train_idx)
+    fitted = (_fit_crossfitted if config.split == "sector" else _fit_with_validation)(
+        frames, train_idx, num_classes, config)
 
     # One temperature for both conditions: at deployment a look's perturbation is unknown.
-    heldout_labels = frames.labels[heldout_idx]
-    temperature = fit_temperature(np.concatenate([heldout_logits, heldout_logits_perturbed]),
+    heldout_labels = frames.labels[fitted.heldout_idx]
+    temperature = fit_temperature(np.concatenate([fitted.heldout_logits, fitted.heldout_logits_perturbed]),
                                   np.concatenate([heldout_labels, heldout_labels]))
-    heldout_predicted = softmax(heldout_logits).argmax(1)
+    heldout_predicted = softmax(fitted.heldout_logits).argmax(1)
     heldout_confusion = confusion_probabilities(confusion_counts(heldout_labels, heldout_predicted, num_classes))
     class_prior = np.bincount(frames.labels[train_idx], minlength=num_classes) / len(train_idx)
-
-    test_labels = frames.labels[test_idx]
-    logits = {kind: predict_logits(final.model, _evaluation_views(frames, test_idx, kind))
-              for kind in ("clean", "perturbed", "recropped")}
-    raw = softmax(logits["clean"])
-    calibrated = {kind: softmax(v, temperature) for kind, v in logits.items()}
-    accuracy = {kind: float((p.argmax(1) == test_labels).mean()) for kind, p in calibrated.items()}
-    confusion = confusion_counts(test_labels, calibrated["clean"].argmax(1), num_classes)
-    per_class = {name: float(confusion[c, c] / max(1, confusion[c].sum())) for c, name in enumerate(dataset.class_names)}
-    test_distance = _nearest_training_distance(frames, test_idx, train_idx)
-    correct = calibrated["clean"].argmax(1) == test_labels
-    by_distance = {}
-    for lo, hi in ((0, 4), (4, 8), (8, 12), (12, 16), (16, 25), (25, 50)):
-        sel = (test_distance >= lo) & (test_distance < hi)
-        if sel.any():
-            by_distance[f"{lo}-{hi}"] = {"frames": int(sel.sum()), "accuracy": float(correct[sel].mean())}
-
     manifest_hash = dataset.manifest_hash()
     report = {
         "split": config.split,
         "split_leaks": config.split == "random_frames_leaky",
         "task": {"grouping": config.grouping, "crop": config.crop, "classes": list(dataset.class_names)},
-        "frames": {"train": int(train_idx.size), "heldout": int(heldout_idx.size), "test": int(test_idx.size),
+        "frames": {"train": int(train_idx.size), "heldout": int(fitted.heldout_idx.size), "test": int(test_idx.size),
                    "dropped": int((frames.partition == DROPPED).sum())},
-        "test_accuracy": accuracy["clean"],
-        "test_accuracy_perturbed": accuracy["perturbed"],
-        "test_accuracy_recropped": accuracy["recropped"],
-        "shortcut_size_only_accuracy": _size_shortcut_accuracy(frames, train_idx, test_idx),
-        "test_nll": nll(calibrated["clean"], test_labels),
-        "test_nll_perturbed": nll(calibrated["perturbed"], test_labels),
-        "ece_before": expected_calibration_error(raw, test_labels),
-        "ece_after": expected_calibration_error(calibrated["clean"], test_labels),
-        "ece_perturbed_before": expected_calibration_error(softmax(logits["perturbed"]), test_labels),
-        "ece_perturbed_after": expected_calibration_error(calibrated["perturbed"], test_labels),
-        "temperature": temperature,
+        **_test_figures(frames, fitted, train_idx, test_idx, temperature, dataset.class_names),
         "heldout_accuracy": float((heldout_predicted == heldout_labels).mean()),
-        "angular_distance_to_training_deg": {
-            "test_median": float(np.nanmedian(test_distance)),
-            "heldout_median": float(np.nanmedian(heldout_distance)),
-            "test_p10_p90": [float(v) for v in np.nanpercentile(test_distance, [10, 90])],
-            "heldout_p10_p90": [float(v) for v in np.nanpercentile(heldout_distance, [10, 90])],
-        },
-        "test_accuracy_by_distance_deg": by_distance,
-        "per_class_accuracy": per_class,
-        "confusion": confusion.tolist(),
-        "epochs": {"deployed": final_epochs, "history": final.history},
+        "epochs": {"deployed": fitted.final_epochs, "history": fitted.final.history},
         "config": asdict(config),
         "data_manifest_hash": manifest_hash,
         "train_seconds": round(time.perf_counter() - started, 1),
     }
-    CNNCheckpoint(cnn_config=asdict(final.model.config), state_dict=final.model.state_dict(),
+    CNNCheckpoint(cnn_config=asdict(fitted.final.model.config), state_dict=fitted.final.model.state_dict(),
                   class_names=tuple(dataset.class_names), class_prior=class_prior, temperature=temperature,
                   heldout_confusion=heldout_confusion, data_manifest_hash=manifest_hash, train_config=asdict(config),
-                  crossfit_state_dicts=tuple(crossfit_states)).save(cnn_checkpoint(out_dir))
+                  crossfit_state_dicts=tuple(fitted.crossfit_states)).save(cnn_checkpoint(out_dir))
     write_atomic(out_dir / CNN_REPORT_NAME, json.dumps(report, indent=2).encode())
     return report
