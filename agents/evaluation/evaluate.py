@@ -236,6 +236,34 @@ def _comparisons(config: EvaluateConfig, c_key: int, agents: dict[str, Agent], s
     return block, None if statement is None else statement["agents"]
 
 
+def _condition_episodes(config: EvaluateConfig, table: LookTable, condition: str) -> list[tuple[EpisodeSpec, int]]:
+    """The condition's episodes and their seeds (the same for every agent)."""
+    c_key = list(CONDITIONS).index(condition)  # seeds per condition name, not per position
+    specs = draw_episodes(table, config.episodes, CONDITIONS[condition],
+                          np.random.default_rng([config.seed, c_key]), config.partition)
+    seeds = [int(s) for s in np.random.default_rng([config.seed, c_key, 1]).integers(2**31, size=len(specs))]
+    return list(zip(specs, seeds))
+
+
+def _play_table_runs(config: EvaluateConfig, table: LookTable, fusion: FusionModel, agents: tuple[str, ...],
+                     episodes: dict[str, list[tuple[EpisodeSpec, int]]], executor: Executor | None) -> dict:
+    """(condition, agent) -> (logs, step ms, episode ms) of the table runs, played in shards of
+    ``episodes_per_task`` episodes on ``executor`` and put back in episode order."""
+    size = config.episodes_per_task
+    keys = [(condition, name, start) for condition in config.conditions for name in agents
+            for start in range(0, config.episodes, size)]
+    tasks = [(name, episodes[condition][start:start + size]) for condition, name, start in keys]
+    shards = (executor or LocalExecutor()).map(_play_shard, tasks, shared=(config, table, fusion), desc="evaluate",
+                                               weights=[len(e) for _, e in tasks], unit="episode")
+    played: dict = {}
+    for (condition, name, _), shard in zip(keys, shards):
+        logs, step_ms, episode_ms = played.setdefault((condition, name), ([], [], []))
+        logs += shard[0]
+        step_ms += shard[1]
+        episode_ms += shard[2]
+    return played
+
+
 def evaluate(config: EvaluateConfig, table: LookTable | None = None, perception: Perceiver | None = None,
              fusion: FusionModel | None = None, executor: Executor | None = None) -> dict:
     """Run every agent on the same episodes in each condition; write and return the report.
@@ -274,19 +302,8 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None, perception:
     report = {"protocol": _protocol(config, table, agents, "live" if live is not None else "table"),
               "conditions": {}, "frontier": {}}
     report["protocol"]["fusion"] = fusion_record
-    episodes = {}
-    for condition in config.conditions:
-        c_key = list(CONDITIONS).index(condition)  # seeds per condition name, not per position
-        specs = draw_episodes(table, config.episodes, CONDITIONS[condition],
-                              np.random.default_rng([config.seed, c_key]), config.partition)
-        seeds = [int(s) for s in np.random.default_rng([config.seed, c_key, 1]).integers(2**31, size=len(specs))]
-        episodes[condition] = list(zip(specs, seeds))
-    size = config.episodes_per_task
-    keys = [(condition, name, start) for condition in config.conditions for name in agents
-            for start in range(0, config.episodes, size)]
-    tasks = [(name, episodes[condition][start:start + size]) for condition, name, start in keys]
-    shards = (executor or LocalExecutor()).map(_play_shard, tasks, shared=(config, table, fusion), desc="evaluate",
-                                               weights=[len(e) for _, e in tasks], unit="episode")
+    episodes = {condition: _condition_episodes(config, table, condition) for condition in config.conditions}
+    played = _play_table_runs(config, table, fusion, tuple(agents), episodes, executor)
     trajectory_agent = config.trajectory_agent if config.trajectory_agent in agents else next(iter(agents))
     trajectory = None
     for condition in config.conditions:
@@ -294,10 +311,7 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None, perception:
         specs, seeds = (list(x) for x in zip(*episodes[condition]))
         results, logs_by_agent = {}, {}
         for name, agent in agents.items():
-            mine = [shard for key, shard in zip(keys, shards) if key[:2] == (condition, name)]
-            logs = [log for shard in mine for log in shard[0]]
-            step_ms = [ms for shard in mine for ms in shard[1]]
-            episode_ms = [ms for shard in mine for ms in shard[2]]
+            logs, step_ms, episode_ms = played[condition, name]
             if live is not None:
                 step_ms, episode_ms = _live_times(config, table, agent, episodes[condition], live, fusion)
             results[name] = summarize(logs, step_ms, episode_ms, report["protocol"]["timing_source"],
