@@ -28,6 +28,7 @@ import numpy as np
 from tqdm import tqdm
 
 from models.atomic_file import write_atomic
+from sim.appearance import SimAppearance
 from sim.catalogue import DEBRIS_NAMES, debris_spec
 from sim.scene import SonarScene, TargetLayout
 from sim.view_source import CropSpec, SimTarget, SimViewSource
@@ -43,25 +44,28 @@ MAX_DRAWS = len(_TAG_LETTERS) ** 2
 class Randomisation:
     """Ranges of the per-draw domain randomisation (uniform unless said otherwise)."""
 
-    distance_m: tuple[float, float] = (1.5, 3.0)
-    """Horizontal distance from the sonar to the target."""
-    tilt_deg: tuple[float, float] = (15.0, 35.0)
-    """Downward tilt of the sonar head."""
-    gain_db: tuple[float, float] = (-6.0, 6.0)
+    distance_m: tuple[float, float] = (1.5, 2.2)
+    """Horizontal distance from the sonar to the target (real frames: about 2.4 m slant range, from
+    the beam widths a known object spans)."""
+    tilt_deg: tuple[float, float] = (32.0, 46.0)
+    """Downward tilt of the sonar head (real frames: the square plate's range extent is 0.74 of its
+    width, a grazing angle of about 42 deg)."""
+    gain_db: tuple[float, float] = (-3.0, 3.0)
     """Receiver gain change: shifts the 8-bit display window."""
     noise_factor: tuple[float, float] = (0.3, 3.0)
     """Factor on the noise floor (log-uniform)."""
     speckle_looks: tuple[float, float] = (0.7, 2.0)
-    """Speckle looks (1 = Rayleigh amplitude; more looks = weaker speckle)."""
-    seafloor_reflectivity: tuple[float, float] = (0.1, 0.4)
+    """Speckle looks (1 = Rayleigh amplitude; more looks = weaker speckle); incoherent speckle model
+    only (the coherent model is single-look, its correlation set by the point-spread function)."""
+    seafloor_reflectivity: tuple[float, float] = (0.025, 0.09)
     """Backscatter of the sediment."""
     object_scale: tuple[float, float] = (0.85, 1.15)
     """Uniform size factor of the object."""
     burial_fraction: tuple[float, float] = (0.0, 0.25)
     """Share of the object's height sunk into the seafloor (objects on the platform are not buried)."""
-    platform_probability: float = 0.5
-    """Chance that the object stands on the turntable disc rather than on the seafloor."""
-    range_window_m: float = 1.0
+    platform_probability: float = 0.85
+    """Chance that the object stands on the turntable plate rather than on the seafloor."""
+    range_window_m: float = 0.75
     """The sonar's range window spans the target's slant range +- this."""
 
     def __post_init__(self) -> None:
@@ -85,12 +89,15 @@ class SyntheticConfig:
     """Catalogue objects to render."""
     sonar: str = "aris"
     """Sonar preset (sonar_render.PRESETS)."""
-    fan_width_px: int = 512
-    """Fan image width; with the 2 m range window this gives about 2-4 mm pixels, like the real crops."""
+    fan_width_px: int = 480
+    """Fan image width; with the 1.5 m range window this gives about 3 mm pixels and beams about 2.9 px
+    wide, like the real crops (2.75 px)."""
     crop: CropSpec = dataclasses.field(default_factory=CropSpec)
     """How looks are cut out around the target."""
     randomisation: Randomisation = dataclasses.field(default_factory=Randomisation)
     """Domain randomisation ranges."""
+    appearance: SimAppearance = dataclasses.field(default_factory=SimAppearance)
+    """The simulator's appearance parameters (sim/appearance.py) the draws randomise around."""
     seed: int = 0
     """Seeds every draw and frame."""
 
@@ -178,7 +185,7 @@ def sample_draw(config: SyntheticConfig, object_index: int, draw: int) -> SceneD
 def draw_view_source(config: SyntheticConfig, draw: SceneDraw) -> tuple[SimViewSource, SimTarget]:
     """The view source (sonar and scene of the draw) and the target it looks at."""
     slant_m = draw.distance_m / math.cos(math.radians(draw.tilt_deg))
-    base = PRESETS[config.sonar]
+    base = config.appearance.sonar_config(PRESETS[config.sonar])
     window = config.randomisation.range_window_m
     sonar = dataclasses.replace(
         base,
@@ -187,10 +194,10 @@ def draw_view_source(config: SyntheticConfig, draw: SceneDraw) -> tuple[SimViewS
         fan_width_px=config.fan_width_px,
         display_floor_db=base.display_floor_db - draw.gain_db,
         noise_intensity=base.noise_intensity * draw.noise_factor,
-        speckle_looks=draw.speckle_looks,
+        speckle_looks=draw.speckle_looks if base.speckle_model == "incoherent" else base.speckle_looks,
     )
-    scene = SonarScene(sonar, sonar_tilt_deg=draw.tilt_deg, seafloor_reflectivity=draw.seafloor_reflectivity,
-                       object_scale=draw.object_scale)
+    scene = SonarScene(sonar, appearance=config.appearance, sonar_tilt_deg=draw.tilt_deg,
+                       seafloor_reflectivity=draw.seafloor_reflectivity, object_scale=draw.object_scale)
     physics = scene.target_model(draw.object_name, draw.on_platform).physics
     burial_m = draw.burial_fraction * physics.debris_height_m(draw.object_name, draw.pose)
     target = SimTarget(draw.object_name, draw.pose,

@@ -8,6 +8,23 @@ Reflectivity is the relative backscatter of the surface (0..1, the same unit as
 `sonar_render.SonarConfig`'s intensity). Values follow the acoustic impedance contrast with water:
 metal highest, glass next, rubber with its steel belts, then thin plastics and cartons; the
 sediment of the seafloor is weaker than any object.
+
+Transmission is the share of the incident intensity that passes one wall of a hollow object, one
+way (so a back wall's echo is weaker by transmission^2 and what lies behind the object by
+transmission^4). A wall much thinner than the wavelength (0.5 mm in water at 3 MHz) of a material
+close to water's impedance lets most sound through (PET, HDPE, PVC, carton); thin aluminium (a
+can's 0.1 mm) passes about a quarter; glass a third; steel walls, cast iron, solid steel and
+steel-belted rubber nothing. Reverberation is the intensity ratio of one more round trip between
+the walls (the inner reflections of the two walls), which draws the ladder of echoes behind a
+glass bottle or a can; it is small where the walls reflect little (plastics).
+
+Specular share: the smoother the surface at the 0.5 mm wavelength, the more of its echo is a glint
+from faces that meet the beam square-on and the less a diffuse return from faces seen obliquely
+(a smooth box's top, seen at 50 deg incidence, is about as bright as the rough plate under it).
+
+Crop size: the real ``object`` crops are drawn once per sequence; measured over the training
+(odd) sectors of each object's real sequences, their width and height in beam widths (pixels
+divided by the width of ARIS's beam blocks, about 2.75 px), averaged over poses.
 """
 
 from __future__ import annotations
@@ -35,6 +52,15 @@ class DebrisSpec:
     """Relative acoustic backscatter (0..1)."""
     real_poses: tuple[str, ...]
     """Poses the real dataset has frames of."""
+    transmission: float = 0.0
+    """One-way intensity transmission through one wall (0: opaque, solid or thick)."""
+    reverberation: float = 0.0
+    """Intensity ratio of each further round trip between the walls (0: none)."""
+    crop_beams: tuple[float, float] = (28.0, 27.0)
+    """(width, height) of the real object crops in beam widths (mean over the real poses)."""
+    specular: float = 0.7
+    """Share of the reflectivity in the specular lobe: smooth metal, glass and plastic high, carton and
+    rubber lower (the supports, plate and seafloor, are rough: 0)."""
 
     @property
     def body_name(self) -> str:
@@ -42,24 +68,24 @@ class DebrisSpec:
 
 
 CATALOGUE: tuple[DebrisSpec, ...] = (
-    DebrisSpec("brown-glass-bottle", "glass", 0.70, (SIDEWAYS,)),
-    DebrisSpec("can", "aluminium", 0.85, (SIDEWAYS, STANDING)),
-    DebrisSpec("drink-carton", "laminated carton", 0.40, (SIDEWAYS, STANDING)),
-    DebrisSpec("drink-sachet", "plastic foil", 0.35, (SIDEWAYS,)),
-    DebrisSpec("glass-bottle", "glass", 0.70, (SIDEWAYS, STANDING)),
-    DebrisSpec("glass-jar", "glass", 0.70, (SIDEWAYS, STANDING)),
-    DebrisSpec("large-tire", "steel-belted rubber", 0.60, (SIDEWAYS,)),
-    DebrisSpec("metal-bottle", "steel", 0.90, (SIDEWAYS,)),
-    DebrisSpec("metal-box", "steel", 0.90, (STANDING,)),
-    DebrisSpec("plastic-bidon", "HDPE", 0.35, (SIDEWAYS,)),
-    DebrisSpec("plastic-bottle", "PET", 0.30, (SIDEWAYS, STANDING)),
-    DebrisSpec("plastic-pipe", "PVC", 0.40, (SIDEWAYS,)),
-    DebrisSpec("plastic-propeller", "plastic", 0.40, (STANDING,)),
-    DebrisSpec("potion-glass-bottle", "glass", 0.70, (SIDEWAYS,)),
-    DebrisSpec(PLATFORM_NAME, "aluminium and plastic", 0.60, (STANDING,)),
-    DebrisSpec("small-tire", "rubber", 0.50, (STANDING,)),
-    DebrisSpec("valve", "cast iron", 0.90, (STANDING,)),
-    DebrisSpec("wrench", "steel", 0.90, (STANDING,)),
+    DebrisSpec("brown-glass-bottle", "glass", 0.70, (SIDEWAYS,), 0.35, 0.30, (25.7, 27.5), 0.8),
+    DebrisSpec("can", "aluminium", 0.85, (SIDEWAYS, STANDING), 0.25, 0.35, (24.0, 21.0), 0.8),
+    DebrisSpec("drink-carton", "laminated carton", 0.45, (SIDEWAYS, STANDING), 0.60, 0.10, (26.5, 24.2), 0.5),
+    DebrisSpec("drink-sachet", "plastic foil", 0.50, (SIDEWAYS,), 0.50, 0.10, (21.8, 20.0), 0.6),
+    DebrisSpec("glass-bottle", "glass", 0.70, (SIDEWAYS, STANDING), 0.35, 0.30, (29.2, 31.8), 0.8),
+    DebrisSpec("glass-jar", "glass", 0.70, (SIDEWAYS, STANDING), 0.35, 0.30, (22.7, 22.2), 0.8),
+    DebrisSpec("large-tire", "steel-belted rubber", 0.60, (SIDEWAYS,), 0.0, 0.0, (73.1, 63.6), 0.4),
+    DebrisSpec("metal-bottle", "steel", 0.90, (SIDEWAYS,), 0.0, 0.0, (31.1, 26.3), 0.8),
+    DebrisSpec("metal-box", "steel", 0.90, (STANDING,), 0.0, 0.0, (30.9, 29.8), 0.8),
+    DebrisSpec("plastic-bidon", "HDPE", 0.50, (SIDEWAYS,), 0.60, 0.08, (29.2, 25.6), 0.7),
+    DebrisSpec("plastic-bottle", "PET", 0.50, (SIDEWAYS, STANDING), 0.65, 0.08, (30.8, 29.3), 0.8),
+    DebrisSpec("plastic-pipe", "PVC", 0.55, (SIDEWAYS,), 0.55, 0.08, (35.5, 34.1), 0.8),
+    DebrisSpec("plastic-propeller", "plastic", 0.45, (STANDING,), 0.30, 0.0, (30.4, 29.7), 0.7),
+    DebrisSpec("potion-glass-bottle", "glass", 0.70, (SIDEWAYS,), 0.35, 0.30, (25.6, 25.9), 0.8),
+    DebrisSpec(PLATFORM_NAME, "aluminium and plastic", 0.60, (STANDING,), 0.0, 0.0, (26.7, 24.6), 0.0),
+    DebrisSpec("small-tire", "rubber", 0.50, (STANDING,), 0.0, 0.0, (29.4, 27.6), 0.4),
+    DebrisSpec("valve", "cast iron", 0.90, (STANDING,), 0.0, 0.0, (37.6, 38.7), 0.6),
+    DebrisSpec("wrench", "steel", 0.90, (STANDING,), 0.0, 0.0, (38.9, 34.2), 0.6),
 )
 
 DEBRIS_NAMES: tuple[str, ...] = tuple(spec.name for spec in CATALOGUE)

@@ -18,7 +18,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from sim.catalogue import CATALOGUE, POSES, SIDEWAYS, debris_spec
+from sim.catalogue import CATALOGUE, PLATFORM_NAME, POSES, SIDEWAYS, debris_spec
 
 SCENE_PATH = Path(__file__).resolve().parent / "assets" / "fls_scene.xml"
 
@@ -26,6 +26,31 @@ SONAR_GEOM_GROUP = 4
 """MJCF geom group of everything the sonar can see (groups 2 and 3 are visual and collision)."""
 
 _SIDEWAYS_ROLL_DEG = 90.0
+
+PLATE_GEOM_NAME = "platform_plate"
+"""The turntable's plate geom: the support objects rest on."""
+
+
+def _shape_platform(spec: mujoco.MjSpec, side_m: float, top_m: float) -> None:
+    """Resize the turntable's plate to a square of `side_m` and move the body so its top is at `top_m`."""
+    if not side_m > 0 or not top_m > 0:
+        raise ValueError(f"plate side and top must be > 0, got {side_m}, {top_m}")
+    plate = spec.geom(PLATE_GEOM_NAME)
+    half_thickness = float(plate.size[2])
+    if top_m < 2 * half_thickness:
+        raise ValueError(f"plate top {top_m} m is below the plate's thickness {2 * half_thickness} m")
+    shift = top_m - (float(plate.pos[2]) + half_thickness)
+    plate.size = [0.5 * side_m, 0.5 * side_m, half_thickness]
+    for geom in spec.body(debris_spec(PLATFORM_NAME).body_name).geoms:
+        if geom.name == PLATE_GEOM_NAME:
+            geom.pos = [geom.pos[0], geom.pos[1], geom.pos[2] + shift]
+        elif geom.name == "platform_base":
+            # The base stands on the floor and reaches the plate's underside.
+            height = max(top_m - 2 * half_thickness, 1e-3)
+            geom.size = [geom.size[0], 0.5 * height, 0.0]
+            geom.pos = [geom.pos[0], geom.pos[1], 0.5 * height]
+        else:
+            geom.pos = [geom.pos[0], geom.pos[1], geom.pos[2] + shift]
 
 
 def yaw_quat(yaw_deg: float) -> np.ndarray:
@@ -75,6 +100,7 @@ class FlsPhysics:
         debris_names: catalogue objects to keep in the model (the rest are left out).
         scene_path: the MJCF to load (the packaged scene by default).
         debris_scale: uniform size factor per object (missing objects keep their MJCF size).
+        plate: (side, top height) of the turntable plate in metres (None: the MJCF's).
     """
 
     def __init__(
@@ -83,6 +109,7 @@ class FlsPhysics:
         debris_names: Sequence[str],
         scene_path: Path = SCENE_PATH,
         debris_scale: Mapping[str, float] | None = None,
+        plate: tuple[float, float] | None = None,
     ) -> None:
         keep = set(debris_names)
         for name in keep:
@@ -95,6 +122,8 @@ class FlsPhysics:
             if name not in keep:
                 raise ValueError(f"debris_scale names {name!r}, which is not among the debris {sorted(keep)}")
             _scale_body(spec.body(debris_spec(name).body_name), scale)
+        if plate is not None and PLATFORM_NAME in keep:
+            _shape_platform(spec, *plate)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         self.sonar_tilt_deg = float(sonar_tilt_deg)
@@ -113,6 +142,7 @@ class FlsPhysics:
             name: np.flatnonzero(self.model.geom_bodyid == body_id) for name, body_id in self._debris_body_ids.items()
         }
         self._standing_bounds = {name: self._body_frame_bounds(name) for name in self._debris_body_ids}
+        self.plate_geom_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, PLATE_GEOM_NAME)
         mujoco.mj_forward(self.model, self.data)
         # The sonar site's offset in the UUV frame, after the tilt (fixed for the model's life).
         self._sonar_offset_in_uuv = self._site_offset_in_uuv()
@@ -197,6 +227,16 @@ class FlsPhysics:
 
     def debris_geom_ids(self, name: str) -> np.ndarray:
         return self._debris_geom_ids[name]
+
+    def debris_body_id(self, name: str) -> int:
+        return self._debris_body_ids[name]
+
+    @property
+    def platform_top_m(self) -> float:
+        """Height of the turntable plate's top above the platform body's origin (what objects rest on)."""
+        if self.plate_geom_id < 0:
+            raise ValueError("this model has no turntable plate")
+        return float(self.model.geom_pos[self.plate_geom_id][2] + self.model.geom_size[self.plate_geom_id][2])
 
     def debris_height_m(self, name: str, pose: str) -> float:
         """Height of the object's bounding box when resting in `pose`."""

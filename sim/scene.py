@@ -4,7 +4,8 @@ Geometry of a look. The target's nominal position is the world origin (the turnt
 The sonar head sits on a horizontal circle of radius ``distance_m`` around it, at azimuth
 ``viewpoint_deg`` (viewpoint k of n is at 360 k / n degrees), and the UUV's nose points at the
 circle's centre. The sonar is pitched down by the scene's tilt; unless told otherwise its
-altitude puts the target's mid-height on the boresight. The object itself is turned by
+altitude puts a point just above the target's support (`SimAppearance.aim_height_fraction` of the
+target's height) on the boresight, which centres the turntable in the elevation beam. The object itself is turned by
 ``yaw_deg`` and may lie off the centre by ``target_offset_m`` (per-episode jitter), so the aspect
 the sonar sees is ``viewpoint_deg - yaw_deg``.
 
@@ -12,6 +13,18 @@ the sonar sees is ``viewpoint_deg - yaw_deg``.
 generator; `SonarScene.render` returns a `SonarFrame` (polar image, 8-bit image, labels, fan,
 metadata and the target's box in polar pixels). Each (target, on platform or not) gets its own
 compiled model, built on first use and kept.
+
+What returns (the model terms; `sim.appearance.SimAppearance` holds their parameters):
+
+- first hits of every ray (jittered in elevation each frame from the frame's generator), with the
+  Lambertian-plus-specular law of `sonar_render.formation`: objects with their own specular share
+  (smoothness), the plate and the seafloor purely diffuse (rough), so they keep returning at the
+  grazing incidence they are seen at;
+- thin shells: the back wall, the reverberation ladder inside and the support seen through the
+  object (`sim.multipath.shell_paths`), for objects with a transmission;
+- the object-support double bounce (`sim.multipath.bounce_paths`) off the plate or the seafloor;
+- the turntable: a square plate (`plate_side_m`, `plate_top_m`, `plate_reflectivity`) fitted to
+  the real ``rotating-platform`` frames, objects resting on its top.
 """
 
 from __future__ import annotations
@@ -22,8 +35,12 @@ import math
 
 import numpy as np
 
-from sim.catalogue import PLATFORM_NAME, SAND_REFLECTIVITY, STANDING, debris_spec
-from sim.physics import SONAR_GEOM_GROUP, FlsPhysics
+from pathlib import Path
+
+from sim.appearance import SimAppearance
+from sim.catalogue import PLATFORM_NAME, STANDING, debris_spec
+from sim.multipath import bounce_paths, bounce_radius_m, shell_paths
+from sim.physics import SCENE_PATH, SONAR_GEOM_GROUP, FlsPhysics
 from sim.raycast import SonarRayCaster
 from sonar_render import (
     FanConverter,
@@ -72,8 +89,22 @@ class _TargetModel:
     caster: SonarRayCaster
     geom_reflectivity: np.ndarray
     geom_labels: np.ndarray
+    geom_specular: np.ndarray
+    """(num_geoms,) specular share per geom (the supports 0: rough, purely diffuse)."""
     is_target: np.ndarray
     """(num_geoms + 1,) bool: geom id is the target's; the extra last entry (False) serves id -1."""
+    geom_transmission: np.ndarray
+    """(num_geoms + 1,) one-way wall transmission per geom (the target's only; last entry 0)."""
+    geom_reverberation: np.ndarray
+    """(num_geoms + 1,) reverberation per geom (the target's only; last entry 0)."""
+    support_geom_id: int
+    """The geom the target rests on: the plate, or the seafloor."""
+    support_body_id: int
+    """Its body (the platform's, or the world's for the seafloor)."""
+    bounce: float
+    """The support's specular reflection coefficient (double bounce)."""
+    target_radius_m: float
+    """Half the diagonal of the target's horizontal bounding box (either pose)."""
 
 
 class _OnDemandFanLabels:
@@ -128,24 +159,32 @@ class SonarScene:
     """Renders sonar frames of the debris catalogue.
 
     Args:
-        config: the sonar.
+        config: the sonar (apply an appearance's formation and display parameters to it first with
+            `SimAppearance.sonar_config` where wanted: the scene takes the config as given).
+        appearance: acoustics, plate and multipath parameters (None: the physics defaults).
         sonar_tilt_deg: downward pitch of the sonar head.
-        seafloor_reflectivity: backscatter of the sediment (0..1).
+        seafloor_reflectivity: backscatter of the sediment (0..1; None: the appearance's).
         altitude_jitter_m: half-width of the uniform per-episode altitude change.
         position_jitter_m: standard deviation of the per-episode target offset, per axis.
         object_scale: uniform size factor of the target objects (the platform keeps its size).
+        scene_path: the MJCF (the packaged scene by default).
     """
 
     def __init__(
         self,
         config: SonarConfig,
         *,
+        appearance: SimAppearance | None = None,
         sonar_tilt_deg: float = DEFAULT_SONAR_TILT_DEG,
-        seafloor_reflectivity: float = SAND_REFLECTIVITY,
+        seafloor_reflectivity: float | None = None,
         altitude_jitter_m: float = 0.1,
         position_jitter_m: float = 0.05,
         object_scale: float = 1.0,
+        scene_path: Path = SCENE_PATH,
     ) -> None:
+        self.appearance = appearance if appearance is not None else SimAppearance()
+        if seafloor_reflectivity is None:
+            seafloor_reflectivity = self.appearance.seafloor_reflectivity
         if not 0.0 <= seafloor_reflectivity <= 1.0:
             raise ValueError(f"seafloor_reflectivity must lie in [0, 1], got {seafloor_reflectivity}")
         if not 0.0 < sonar_tilt_deg < 90.0:
@@ -158,6 +197,7 @@ class SonarScene:
         self.altitude_jitter_m = float(altitude_jitter_m)
         self.position_jitter_m = float(position_jitter_m)
         self.object_scale = float(object_scale)
+        self.scene_path = Path(scene_path)
         self.fan = fan_converter(config)
         self._config_meta = dataclasses.asdict(config)
         self._models: dict[tuple[str, bool], _TargetModel] = {}
@@ -167,17 +207,31 @@ class SonarScene:
         with_platform = on_platform and object_name != PLATFORM_NAME
         key = (object_name, with_platform)
         if key not in self._models:
+            look = self.appearance
             names = [object_name, PLATFORM_NAME] if with_platform else [object_name]
-            physics = FlsPhysics(sonar_tilt_deg=self.sonar_tilt_deg, debris_names=names,
-                                 debris_scale={object_name: self.object_scale})
-            reflectivity = np.zeros(physics.model.ngeom)
-            labels = np.zeros(physics.model.ngeom, dtype=np.uint8)
+            physics = FlsPhysics(sonar_tilt_deg=self.sonar_tilt_deg, debris_names=names, scene_path=self.scene_path,
+                                 debris_scale={object_name: self.object_scale},
+                                 plate=(look.plate_side_m, look.plate_top_m))
+            ngeom = physics.model.ngeom
+            reflectivity = np.zeros(ngeom)
+            specular = np.zeros(ngeom)
+            labels = np.zeros(ngeom, dtype=np.uint8)
+            transmission = np.zeros(ngeom + 1)
+            reverberation = np.zeros(ngeom + 1)
             reflectivity[physics.seafloor_geom_id] = self.seafloor_reflectivity
             labels[physics.seafloor_geom_id] = SceneLabel.SEAFLOOR
             for name in names:
                 geoms = physics.debris_geom_ids(name)
-                reflectivity[geoms] = debris_spec(name).reflectivity
-                labels[geoms] = SceneLabel.TARGET if name == object_name else SceneLabel.PLATFORM
+                is_the_target = name == object_name
+                if name == PLATFORM_NAME:
+                    reflectivity[geoms] = look.plate_reflectivity
+                else:
+                    object_look = look.object(name)
+                    reflectivity[geoms] = object_look.reflectivity
+                    specular[geoms] = object_look.specular
+                    transmission[geoms] = min(object_look.transmission * look.transmission_gain, 1.0)
+                    reverberation[geoms] = min(object_look.reverberation * look.reverberation_gain, 1.0)
+                labels[geoms] = SceneLabel.TARGET if is_the_target else SceneLabel.PLATFORM
             caster = SonarRayCaster(
                 physics.model,
                 physics.data,
@@ -186,7 +240,18 @@ class SonarScene:
                 exclude_body_id=physics.uuv_body_id,
             )
             is_target = np.append(labels == SceneLabel.TARGET, False)
-            self._models[key] = _TargetModel(physics, caster, reflectivity, labels, is_target)
+            if with_platform:
+                support_geom, support_body, bounce = (physics.plate_geom_id, physics.debris_body_id(PLATFORM_NAME),
+                                                      look.plate_bounce)
+            else:
+                support_geom, support_body, bounce = physics.seafloor_geom_id, 0, look.seafloor_bounce
+            radius = 0.0
+            for pose in debris_spec(object_name).real_poses + (STANDING,):
+                low, high = physics.debris_world_bounds(object_name, physics.debris_orientation(object_name, 0.0, pose))
+                radius = max(radius, 0.5 * float(np.hypot(high[0] - low[0], high[1] - low[1])))
+            self._models[key] = _TargetModel(physics, caster, reflectivity, labels, specular, is_target, transmission,
+                                             reverberation, int(support_geom), int(support_body), float(bounce),
+                                             radius)
         return self._models[key]
 
     def sample_layout(self, rng: np.random.Generator) -> TargetLayout:
@@ -197,22 +262,29 @@ class SonarScene:
         return TargetLayout(yaw_deg, (float(offset[0]), float(offset[1])), altitude_change)
 
     def aim_height_m(self, object_name: str, pose: str, on_platform: bool) -> float:
-        """Height above the seafloor of the target's mid-height (on the platform if it is on one)."""
+        """Height above the seafloor the boresight points at: the target's support plus the
+        appearance's `aim_height_fraction` of the target's height (on the platform if it is on one)."""
+        physics = self.target_model(object_name, on_platform).physics
+        return self._support_height_m(physics, object_name, on_platform) + (
+            self.appearance.aim_height_fraction * physics.debris_height_m(object_name, pose))
+
+    def target_centre_height_m(self, object_name: str, pose: str, on_platform: bool) -> float:
+        """Height above the seafloor of the target's mid-height."""
         physics = self.target_model(object_name, on_platform).physics
         return self._support_height_m(physics, object_name, on_platform) + 0.5 * physics.debris_height_m(
-            object_name, pose
-        )
+            object_name, pose)
 
     def boresight_altitude_m(self, object_name: str, distance_m: float, pose: str, on_platform: bool) -> float:
-        """Sonar altitude that puts the target's mid-height on the boresight from `distance_m`."""
+        """Sonar altitude that puts the aim point (`aim_height_m`) on the boresight from `distance_m`."""
         aim_height = self.aim_height_m(object_name, pose, on_platform)
         return aim_height + distance_m * math.tan(math.radians(self.sonar_tilt_deg))
 
     @staticmethod
     def _support_height_m(physics: FlsPhysics, object_name: str, on_platform: bool) -> float:
+        """Height of what the target rests on: the plate's top, or the seafloor."""
         if not on_platform or object_name == PLATFORM_NAME:
             return 0.0
-        return physics.debris_height_m(PLATFORM_NAME, STANDING)
+        return physics.platform_top_m
 
     def place(
         self,
@@ -250,7 +322,7 @@ class SonarScene:
         sonar_position = np.array([distance_m * math.cos(angle), distance_m * math.sin(angle), sonar_altitude_m])
         physics.place_sonar(sonar_position, heading_deg=viewpoint_deg + 180.0)
         physics.forward()
-        aim = np.array([offset[0], offset[1], self.aim_height_m(object_name, pose, on_platform)])
+        aim = np.array([offset[0], offset[1], self.target_centre_height_m(object_name, pose, on_platform)])
         return {
             "object": object_name,
             "pose": pose,
@@ -266,7 +338,14 @@ class SonarScene:
             "sonar_tilt_deg": self.sonar_tilt_deg,
             "sonar_position_m": physics.sonar_position.tolist(),
             "target_centre_range_m": float(np.linalg.norm(aim - physics.sonar_position)),
+            "target_centre_azimuth_deg": float(self._azimuth_deg(physics, aim)),
         }
+
+    @staticmethod
+    def _azimuth_deg(physics: FlsPhysics, point: np.ndarray) -> float:
+        """Bearing of a world point from the sonar (positive to starboard, as the beams)."""
+        local = physics.sonar_rotation.T @ (np.asarray(point) - physics.sonar_position)
+        return math.degrees(math.atan2(-local[1], local[0]))
 
     def render(
         self,
@@ -295,9 +374,12 @@ class SonarScene:
             burial_m=burial_m,
         )
         target = self.target_model(object_name, on_platform)
-        hits = target.caster.cast(target.physics.sonar_position, target.physics.sonar_rotation)
+        rotation = target.physics.sonar_rotation
+        hits = target.caster.cast(target.physics.sonar_position, rotation, rng)
         geom_labels = target.geom_labels
-        polar = form_polar_image(self.config, hits, target.geom_reflectivity, geom_labels, rng)
+        paths = self.echo_paths(target, object_name, hits, rotation)
+        polar = form_polar_image(self.config, hits, target.geom_reflectivity, geom_labels, rng, paths,
+                                 target.geom_specular)
         polar_u8 = intensity_to_uint8(self.config, polar.intensity)
 
         # Geom ids are >= -1; index -1 reads the table's last entry, a "not the target" slot.
@@ -310,6 +392,8 @@ class SonarScene:
             label_names=dict(_LABEL_NAMES),
             config=dict(self._config_meta),
         )
+        meta.update(echo_paths={"shell": int(sum(p.count for p in paths if p.incident is None)),
+                                "bounce": int(sum(p.count for p in paths if p.incident is not None))})
         return SonarFrame(
             polar=polar.intensity,
             polar_u8=polar_u8,
@@ -319,3 +403,26 @@ class SonarScene:
             meta=meta,
             fan_converter=self.fan,
         )
+
+    def echo_paths(self, target: _TargetModel, object_name: str, hits, rotation: np.ndarray) -> list:
+        """The secondary echoes of a look (thin shells, the double bounce), from its first hits."""
+        physics = target.physics
+        look = self.appearance
+        paths = []
+        if look.transmission_gain > 0 and np.any(target.geom_transmission > 0):
+            paths += shell_paths(target.caster, hits, rotation, target.geom_transmission, target.geom_reverberation,
+                                 look.reverberation_echoes, physics.debris_body_id(object_name))
+        if target.bounce > 0 and object_name != PLATFORM_NAME:
+            geom = target.support_geom_id
+            if geom == physics.seafloor_geom_id:
+                top = 0.0
+            else:
+                top = float(physics.data.geom_xpos[geom][2] + physics.model.geom_size[geom][2])
+            height = float(physics.debris_height_m(object_name, STANDING))
+            radius = bounce_radius_m(target.target_radius_m, height, self.sonar_tilt_deg)
+            bounced = bounce_paths(target.caster, hits, rotation, geom, target.support_body_id, top, target.bounce,
+                                   target.is_target, physics.data.geom_xpos[physics.debris_geom_ids(object_name)].mean(axis=0),
+                                   radius)
+            if bounced is not None:
+                paths.append(bounced)
+        return paths

@@ -3,9 +3,14 @@
 It plays the part the real turntable frames play for the recognition stack (GUIDE, "view source
 protocol"): given a target, a viewpoint angle and a generator it returns a sonar image and, since
 the scene is known, the true aspect. The image is cut out of the rendered fan around the target
-like the real dataset's ``object`` crops: the crop box is the target's fan-label box grown by a
-margin proportional to its size, at least ``min_crop_px`` on a side, with its centre and sides
-jittered from the generator (the real crops were drawn by hand and are not tight). What happens
+like the real dataset's ``object`` crops. By default (``CropSpec.fixed``) the crop has the size the
+real crops of that object have, in beam widths at the target's range (`SimAppearance` crop sizes,
+measured on the real training sectors), centred on the target's centre: like the real crops, drawn
+once per sequence, it does not shrink around the echo of each look, so an object keeps its scale
+across a rotation and the plate around it fills the rest. Otherwise the crop box is the target's
+fan-label box grown by a margin proportional to its size, at least ``min_crop_px`` on a side.
+Either way its centre and sides are jittered from the generator (the real crops were drawn by hand
+and are not centred exactly). What happens
 next (preprocessing, CNN, orientation, belief) lives in ``models``/``agents``; nothing here knows
 of torch.
 
@@ -47,6 +52,9 @@ class SimTarget:
 class CropSpec:
     """How a look is cut out of the fan around the target."""
 
+    fixed: bool = True
+    """Crop at the object's real crop size (beam widths at its range, from the scene's appearance),
+    centred on the target's centre; False: grow the target's echo box by ``margin_fraction``."""
     margin_fraction: float = 0.15
     """Margin on each side, as a fraction of the target box's size on that axis."""
     min_crop_px: int = 24
@@ -130,13 +138,27 @@ class SimViewSource:
         col, row = fan.range_azimuth_to_pixel(np.asarray(frame.meta["target_centre_range_m"]), np.asarray(0.0))
         return float(row), float(col), 0.0, 0.0
 
+    def _fixed_extent(self, frame: SonarFrame) -> tuple[float, float, float, float]:
+        """Centre (row, col) of the target's centre in the fan and the object's real crop size (px)."""
+        fan = self.scene.fan
+        range_m = float(frame.meta["target_centre_range_m"])
+        col, row = fan.range_azimuth_to_pixel(np.asarray(range_m), np.asarray(frame.meta["target_centre_azimuth_deg"]))
+        look = self.scene.appearance.object(frame.meta["object"])
+        beam_px = range_m * math.radians(self.scene.config.beam_spacing_deg) / fan.metres_per_px
+        return float(row), float(col), look.crop_height_beams * beam_px, look.crop_width_beams * beam_px
+
     def _crop_box(self, frame: SonarFrame, rng: np.random.Generator) -> tuple[int, int, int, int]:
-        centre_row, centre_col, rows, cols = self._target_extent(frame)
         spec = self.crop
+        if spec.fixed:
+            centre_row, centre_col, rows, cols = self._fixed_extent(frame)
+            margin = 0.0
+        else:
+            centre_row, centre_col, rows, cols = self._target_extent(frame)
+            margin = spec.margin_fraction
         height, width = frame.fan.shape
         sides = []
         for size, limit in ((rows, height), (cols, width)):
-            side = max(size * (1.0 + 2.0 * spec.margin_fraction), float(spec.min_crop_px))
+            side = max(size * (1.0 + 2.0 * margin), float(spec.min_crop_px))
             side *= 1.0 + rng.uniform(-spec.jitter_fraction, spec.jitter_fraction)
             sides.append(int(min(max(round(side), 2), limit)))
         box = []

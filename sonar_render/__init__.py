@@ -1,9 +1,11 @@
 """Sonar geometry and image formation (numpy/OpenCV only; never imports mujoco or torch).
 
 config     `SonarConfig` (the sensor, one definition of its geometry) and presets
-hits       `RayHits`, the first hit of every ray: the boundary with whatever casts the rays
-formation  `form_polar_image` (echo, loss and gain, footprint, shadow, noise, speckle, labels),
-           `intensity_to_uint8`, `label_box`
+hits       `RayHits`, the first hit of every ray, and `EchoPaths`, echoes along other paths (through
+           thin shells, bounces): the boundary with whatever casts the rays
+formation  `form_polar_image` (echo, loss and gain, footprint, shadow, noise, coherent speckle with
+           the beam and pulse point-spread function, glints, side lobes, labels),
+           `intensity_to_uint8` (log or power display law), `label_box`
 fan        `fan_converter(config)`: cached polar-to-fan remap for images and labels
 """
 
@@ -17,11 +19,12 @@ from sonar_render.formation import (
     intensity_to_uint8,
     label_box,
 )
-from sonar_render.hits import RayHits
+from sonar_render.hits import EchoPaths, RayHits
 
 __all__ = [
     "ARIS_EXPLORER_3000",
     "DAVE_HEAVY",
+    "EchoPaths",
     "NO_ECHO_LABEL",
     "PRESETS",
     "WIDE_OCULUS_LIKE",

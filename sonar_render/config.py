@@ -24,6 +24,9 @@ from functools import cached_property
 
 import numpy as np
 
+SPECKLE_MODELS = ("coherent", "incoherent")
+"""`SonarConfig.speckle_model` values."""
+
 
 @dataclasses.dataclass(frozen=True)
 class SonarConfig:
@@ -65,20 +68,62 @@ class SonarConfig:
     """Time-varied gain on intensity grows as range ** exponent (2 is the '20 log r' law)."""
     tvg_absorption_db_per_m: float = 0.9
     """Absorption the time-varied gain compensates (one-way, applied two-way)."""
-    sidelobe_level_db: float | None = None
-    """First azimuth side lobe relative to the main lobe (dB, < 0); None turns the azimuth blur off."""
+    sidelobe_level_db: float | None = -22.0
+    """First azimuth side lobe relative to the main lobe (intensity, dB, < 0), falling as 1/k^2 over
+    `sidelobe_extent_beams`; None turns the near side lobes off. In the coherent speckle model the
+    side lobes are part of the amplitude point-spread function (so they carry speckle); in the
+    incoherent one an intensity blur."""
     sidelobe_extent_beams: int = 4
     """How many neighbouring beams on each side receive side-lobe leakage (falling as 1/k^2)."""
+    sidelobe_floor_db: float | None = -34.0
+    """Far side-lobe pedestal (coherent model): every beam also receives this share (intensity, dB)
+    of the summed echo of its range row over all beams, so a strong glint draws a faint line across
+    the whole fan, as ARIS images show. None turns it off."""
     noise_intensity: float = 1e-4
     """Mean intensity of the additive noise floor (after gain), in the relative intensity unit."""
-    speckle_looks: float = 1.0
-    """Speckle: intensity per cell is mean * Gamma(looks, 1/looks); 1 gives Rayleigh amplitude."""
+    speckle_model: str = "coherent"
+    """``coherent``: every cell's echo is a complex amplitude with a random phase (diffuse part) and a
+    steady part (glints), convolved with the beam and pulse point-spread function, then detected
+    (|.|^2): speckle correlated across beams and range like the real sonar's, Rician where glints
+    dominate. ``incoherent``: the mean intensity times an independent Gamma(looks) draw per cell."""
+    psf_range_bins: float = 0.8
+    """Coherent model: standard deviation of the Gaussian pulse response along range (complex
+    amplitude, in range bins); 0 leaves range samples uncorrelated."""
+    psf_beams: float = 0.6
+    """Coherent model: standard deviation of the Gaussian main lobe across beams (complex amplitude,
+    in beams); 0 leaves beams uncorrelated (side lobes aside)."""
+    detection_range_bins: float = 0.0
+    """Coherent model: standard deviation (range bins) of a Gaussian smoothing of the detected
+    intensity along range (the receiver's video bandwidth, the averaging of raw samples into range
+    bins); it lowers the speckle contrast like averaging looks. 0 turns it off."""
+    glint_steady_fraction: float = 1.0
+    """Coherent model: share of the specular-lobe echo that is a steady (deterministic-amplitude)
+    component, giving Rician statistics on glints; the rest is diffuse (Rayleigh)."""
+    speckle_looks: float = 4.0
+    """Incoherent model: intensity per cell is mean * Gamma(looks, 1/looks); 1 gives Rayleigh amplitude.
+    Coherent model: a whole number of independent looks (coherent fields with fresh phases, e.g. the
+    raw range samples averaged into one range bin) whose detected intensities are averaged."""
     speckle_enabled: bool = True
-    """False gives the expected (mean) image: signal plus noise floor, no multiplicative speckle."""
-    display_floor_db: float = -48.0
-    """Intensity (dB re the relative unit) shown as 0 in the 8-bit image."""
-    display_range_db: float = 45.0
+    """False gives the expected (mean) image: signal plus noise floor, no speckle."""
+    elevation_jitter: bool = True
+    """Each frame, every ray is moved to a random elevation inside its own elevation slice (drawn
+    from the frame's generator): stratified sampling of the beam, so an object thinner than the
+    ray spacing is hit in proportion to the share of the slice it covers instead of all or never."""
+    display_floor_db: float = -50.6
+    """Intensity (dB re the relative unit) shown as 0 in the 8-bit image. The ARIS defaults of the
+    display and speckle (floor, span, power, looks, point-spread widths) are fitted to the real
+    empty-plate frames of the training sectors: plate median 130, std 27, skew -0.1; tank floor
+    median 64, std 22; 65% of horizontally adjacent pixels equal; range autocorrelation 0.38 at one
+    pixel (sim: 130 / 28 / -0.03, 63 / 22; 64%; 0.41)."""
+    display_range_db: float = 26.8
     """Span in dB from black to white in the 8-bit image."""
+    display_power: float = 0.2
+    """Display law between floor and floor + span: 0 is logarithmic (level linear in dB); p > 0
+    maps level linearly in intensity**p (Box-Cox), so p = 0.5 is linear in amplitude. Real ARIS
+    frames' plate speckle has a positive skew, which a log law cannot give (docs/sim2real.md)."""
+    beam_blocks: bool = True
+    """The fan draws each beam as a block of constant value across its azimuth width (as ARIS
+    images do), interpolating along range only; False interpolates across beams too."""
     fan_width_px: int = 256
     """Width of the Cartesian fan image; its height follows from the geometry at square pixels."""
 
@@ -86,6 +131,10 @@ class SonarConfig:
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
             if field.type == "float | None" and value is None:
+                continue
+            if field.type == "str":
+                if not isinstance(value, str):
+                    raise ValueError(f"SonarConfig.{field.name} must be a string, got {value!r}")
                 continue
             if field.type == "bool":
                 if not isinstance(value, (bool, np.bool_)):
@@ -106,8 +155,20 @@ class SonarConfig:
         self._require("elevation_edge_gain_db", self.elevation_edge_gain_db <= 0, "must be <= 0")
         self._require("specular_fraction", 0 <= self.specular_fraction <= 1, "must lie in [0, 1]")
         self._require("specular_exponent", self.specular_exponent >= 1, "must be >= 1")
-        if self.sidelobe_level_db is not None:
-            self._require("sidelobe_level_db", self.sidelobe_level_db < 0, "must be < 0 (or None for off)")
+        for name in ("sidelobe_level_db", "sidelobe_floor_db"):
+            if getattr(self, name) is not None:
+                self._require(name, getattr(self, name) < 0, "must be < 0 (or None for off)")
+        self._require("speckle_model", self.speckle_model in SPECKLE_MODELS, f"must be one of {SPECKLE_MODELS}")
+        for name in ("psf_range_bins", "psf_beams", "display_power", "detection_range_bins"):
+            self._require(name, getattr(self, name) >= 0, "must be >= 0")
+        self._require("psf_range_bins", self.psf_range_bins <= 8, "must be <= 8 (bins)")
+        self._require("psf_beams", self.psf_beams <= 8, "must be <= 8 (beams)")
+        self._require("detection_range_bins", self.detection_range_bins <= 8, "must be <= 8 (bins)")
+        self._require("display_power", self.display_power <= 2, "must be <= 2")
+        self._require("glint_steady_fraction", 0 <= self.glint_steady_fraction <= 1, "must lie in [0, 1]")
+        if self.speckle_model == "coherent":
+            self._require("speckle_looks", float(self.speckle_looks).is_integer() and self.speckle_looks <= 16,
+                          "must be a whole number <= 16 with speckle_model='coherent'")
         for name in ("spreading_exponent", "absorption_db_per_m", "tvg_range_exponent",
                      "tvg_absorption_db_per_m", "noise_intensity"):
             self._require(name, getattr(self, name) >= 0, "must be >= 0")

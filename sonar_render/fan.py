@@ -4,6 +4,12 @@ The fan image is a top-down view of the sonar's field of view with square pixels
 sits below the bottom edge at the horizontal centre, range grows upwards, starboard is to the
 right. Pixels outside the fan are 0 (and label 0).
 
+With `SonarConfig.beam_blocks` (the default) each pixel shows its nearest polar cell: each beam is a
+block of constant value across its azimuth width and each range sample a row, as in ARIS images
+(real crops: 65% of horizontally adjacent pixels are exactly equal, beams about 2.75 px wide, but
+only 4% of vertically adjacent ones, so range samples are no coarser than pixels). Otherwise the
+remap is bilinear.
+
 Images go through one bilinear `cv2.remap` with float maps (CV_32FC1): with OpenCV 5's SIMD remap
 these are faster than the fixed-point CV_16SC2 maps for 8-bit images (about 190 vs 250 us for the
 ARIS fan on the project's benchmark machine). Labels use nearest-cell fixed-point maps; the scene
@@ -66,7 +72,11 @@ class FanConverter:
         return col, row
 
     def image(self, polar: np.ndarray) -> np.ndarray:
-        """Fan of a polar image (uint8 or float32), bilinear."""
+        """Fan of a polar image (uint8 or float32): nearest cell with `SonarConfig.beam_blocks`
+        (each beam a block, each range sample a row, as ARIS draws them), else bilinear."""
+        if self.config.beam_blocks:
+            return cv2.remap(polar, *self._nearest_maps, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                             borderValue=0)
         return cv2.remap(polar, *self._linear_maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
     def labels(self, polar_labels: np.ndarray) -> np.ndarray:

@@ -51,12 +51,13 @@ import dataclasses
 import functools
 import math
 import threading
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
 
 from sonar_render.config import SonarConfig
-from sonar_render.hits import RayHits
+from sonar_render.hits import EchoPaths, RayHits
 
 NO_ECHO_LABEL = 0
 """Label of cells that receive no echo (noise only)."""
@@ -73,6 +74,10 @@ image (at most twice that) stays below 2^53, where float64 integers are exact.""
 
 _UNIFORM_BITS = 24
 """Random bits per uniform draw of the speckle."""
+
+_GLINT_THRESHOLD = 1e-3
+"""An echo carries a steady (glint) part where its specular lobe exceeds this share of the lobe's
+peak (cos^p > 1e-3); below, the lobe is negligible beside the diffuse part."""
 
 _MAX_PRODUCT_LOOKS = 8
 """Integer looks up to this draw Gamma speckle as a product of uniforms; beyond, standard_gamma."""
@@ -132,7 +137,13 @@ class _RayTables:
     gain: np.ndarray
     """(num_range_bins,) float32 `SonarConfig.range_gain`."""
     sidelobe_kernel: np.ndarray | None
-    """(1, 2 extent + 1) float32 row kernel along the beam axis, or None."""
+    """(1, 2 extent + 1) float32 row kernel along the beam axis, or None (incoherent model)."""
+    psf_beam_kernel: np.ndarray
+    """(1, k) float32 amplitude point-spread function across beams (coherent model), sum of squares 1."""
+    psf_range_kernel: np.ndarray
+    """(k, 1) float32 amplitude point-spread function along range (coherent model), sum of squares 1."""
+    detection_kernel: np.ndarray | None
+    """(k, 1) float32 intensity smoothing along range after detection (sum 1), or None."""
 
 
 @functools.lru_cache(maxsize=16)
@@ -142,7 +153,8 @@ def _ray_tables(config: SonarConfig) -> _RayTables:
     def vectors(array: np.ndarray, scale: float = 1.0) -> np.ndarray:
         return np.ascontiguousarray((array * scale).reshape(-1, 1, 3), dtype=np.float32)
 
-    kernel = None if config.sidelobe_level_db is None else _sidelobe_kernel(config).reshape(1, -1)
+    incoherent = config.speckle_model == "incoherent"
+    kernel = None if config.sidelobe_level_db is None or not incoherent else _sidelobe_kernel(config).reshape(1, -1)
     tables = _RayTables(
         minus_direction=vectors(config.ray_directions, -1.0),
         elevation_tangent=vectors(config.ray_elevation_tangents, math.radians(config.elevation_spacing_deg) * per_bin),
@@ -151,6 +163,10 @@ def _ray_tables(config: SonarConfig) -> _RayTables:
         beam=config.ray_beam_index.astype(np.int32),
         gain=config.range_gain.astype(np.float32),
         sidelobe_kernel=kernel,
+        psf_beam_kernel=_psf_beam_kernel(config).reshape(1, -1),
+        psf_range_kernel=_gaussian_amplitude_kernel(config.psf_range_bins).reshape(-1, 1),
+        detection_kernel=None if config.detection_range_bins <= 0
+        else (_gaussian_amplitude_kernel(config.detection_range_bins) ** 2).reshape(-1, 1),
     )
     for array in (tables.minus_direction, tables.elevation_tangent, tables.azimuth_tangent, tables.weight,
                   tables.beam, tables.gain):
@@ -167,7 +183,7 @@ _LUT_SIZE = 256
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class _SurfaceTables:
-    """Per-geom constants: reflectivity, and where each geom's label class accumulates."""
+    """Per-geom constants: reflectivity, specular share, and where each geom's label class accumulates."""
 
     reflectivity: np.ndarray
     """(1, 256) float32 lookup table by geom id, or (num_geoms,) float32 when ids do not fit 8 bits."""
@@ -175,39 +191,62 @@ class _SurfaceTables:
     """The same for the int32 offset of the geom's label-class image in the stacked difference image."""
     label_values: tuple[int, ...]
     """Label of each class image (the labels of geoms with a positive reflectivity), ascending."""
+    specular: np.ndarray | float
+    """The same for the float32 specular share, or one float when every geom has the same."""
 
-    def lookup(self, geom: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Reflectivity and slot offset of each hit geom id (all ids >= 0)."""
+    def lookup(self, geom: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | float]:
+        """Reflectivity, slot offset and specular share of each hit geom id (all ids >= 0; -1 reads 0)."""
+        uniform = not isinstance(self.specular, np.ndarray)
         if self.reflectivity.ndim == 2:
             index = geom.astype(np.uint8)
-            return cv2.LUT(index, self.reflectivity).reshape(-1), cv2.LUT(index, self.slot_offset).reshape(-1)
-        return np.take(self.reflectivity, geom), np.take(self.slot_offset, geom)
+            specular = self.specular if uniform else cv2.LUT(index, self.specular).reshape(-1)
+            return cv2.LUT(index, self.reflectivity).reshape(-1), cv2.LUT(index, self.slot_offset).reshape(-1), specular
+        specular = self.specular if uniform else np.take(self.specular, geom)
+        return np.take(self.reflectivity, geom), np.take(self.slot_offset, geom), specular
 
 
 @functools.lru_cache(maxsize=64)
-def _surface_tables_cached(reflectivity: bytes, labels: bytes, slot_stride: int) -> _SurfaceTables:
+def _surface_tables_cached(reflectivity: bytes, labels: bytes, specular: bytes, slot_stride: int) -> _SurfaceTables:
     reflectivity_array = np.frombuffer(reflectivity, dtype=np.float64)
     label_array = np.frombuffer(labels, dtype=np.int64)
+    specular_array = np.frombuffer(specular, dtype=np.float64)
     # Geoms that cannot return energy need no class image of their own: their rays add zero.
     label_values = tuple(int(v) for v in np.unique(label_array[reflectivity_array > 0]))
     slot_of_label = {label: slot for slot, label in enumerate(label_values)}
     offsets = np.array([slot_of_label.get(int(label), 0) * slot_stride for label in label_array], dtype=np.int32)
     reflectivity32 = reflectivity_array.astype(np.float32)
+    specular32: np.ndarray | float = specular_array.astype(np.float32)
+    if np.all(specular_array == specular_array[0]):
+        specular32 = float(specular_array[0])
     if len(label_array) <= _LUT_SIZE:
-        reflectivity32 = np.pad(reflectivity32, (0, _LUT_SIZE - len(label_array))).reshape(1, -1)
-        offsets = np.pad(offsets, (0, _LUT_SIZE - len(label_array))).reshape(1, -1)
-    return _SurfaceTables(reflectivity32, offsets, label_values)
+        pad = (0, _LUT_SIZE - len(label_array))
+        reflectivity32 = np.pad(reflectivity32, pad).reshape(1, -1)
+        offsets = np.pad(offsets, pad).reshape(1, -1)
+        if isinstance(specular32, np.ndarray):
+            specular32 = np.pad(specular32, pad).reshape(1, -1)
+    elif isinstance(specular32, np.ndarray):
+        specular32 = np.append(specular32, np.float32(0.0))  # id -1 reads the last entry
+    return _SurfaceTables(reflectivity32, offsets, label_values, specular32)
 
 
 def _surface_tables(
-    config: SonarConfig, geom_reflectivity: np.ndarray, geom_label: np.ndarray
+    config: SonarConfig, geom_reflectivity: np.ndarray, geom_label: np.ndarray,
+    geom_specular: np.ndarray | None = None,
 ) -> _SurfaceTables:
     reflectivity = np.ascontiguousarray(geom_reflectivity, dtype=np.float64)
     labels = np.ascontiguousarray(geom_label, dtype=np.int64)
     if reflectivity.shape != labels.shape or reflectivity.ndim != 1:
         raise ValueError(f"geom_reflectivity {reflectivity.shape} and geom_label {labels.shape} must be 1-D alike")
+    if geom_specular is None:
+        specular = np.full(reflectivity.shape, float(config.specular_fraction))
+    else:
+        specular = np.ascontiguousarray(geom_specular, dtype=np.float64)
+        if specular.shape != reflectivity.shape:
+            raise ValueError(f"geom_specular {specular.shape} must match geom_reflectivity {reflectivity.shape}")
+        if np.any((specular < 0) | (specular > 1)):
+            raise ValueError("geom_specular must lie in [0, 1]")
     slot_stride = (config.num_range_bins + 1) * config.num_beams
-    return _surface_tables_cached(reflectivity.tobytes(), labels.tobytes(), slot_stride)
+    return _surface_tables_cached(reflectivity.tobytes(), labels.tobytes(), specular.tobytes(), slot_stride)
 
 
 def form_polar_image(
@@ -216,35 +255,51 @@ def form_polar_image(
     geom_reflectivity: np.ndarray,
     geom_label: np.ndarray,
     rng: np.random.Generator,
+    paths: Sequence[EchoPaths] = (),
+    geom_specular: np.ndarray | None = None,
 ) -> PolarImage:
-    """Form the polar image of `hits`.
+    """Form the polar image of `hits` (and of the secondary echo `paths`, if any).
 
     geom_reflectivity: per geom id, the surface's backscatter reflectivity (0..1).
     geom_label:        per geom id, a small non-negative integer label (uint8 range).
     rng:               source of the speckle; the only randomness.
+    paths:             echoes beyond the first hits (shell back walls, bounces), each set formed
+                       with the same scattering law as the first hits.
+    geom_specular:     per geom id, the share of its reflectivity in the specular lobe (smooth
+                       objects high, rough supports 0); None: `SonarConfig.specular_fraction` for all.
     """
     if hits.num_rays != config.num_rays:
         raise ValueError(f"hits has {hits.num_rays} rays, config {config.num_rays}")
     shape = (config.num_range_bins, config.num_beams)
     noise = float(config.noise_intensity)
-    accumulated = _accumulate_echo(config, hits, _surface_tables(config, geom_reflectivity, geom_label))
+    surfaces = _surface_tables(config, geom_reflectivity, geom_label, geom_specular)
+    accumulated = _accumulate_echo(config, hits, tuple(paths), surfaces)
 
     if accumulated is None:
-        mean_intensity = np.full(shape, noise, dtype=np.float32)
+        echo = None
+        steady = None
         labels = np.zeros(shape, dtype=np.uint8)
     else:
-        label_values, class_quanta, quantum = accumulated
+        label_values, class_quanta, steady_quanta, quantum = accumulated
         echo_quanta = class_quanta[0]
         for more in class_quanta[1:]:
             echo_quanta = cv2.add(echo_quanta, more)
         labels = _dominant_labels(label_values, class_quanta, echo_quanta, _SIGNAL_EPSILON / quantum)
+        echo = cv2.addWeighted(echo_quanta, quantum, echo_quanta, 0.0, 0.0)
+        steady = cv2.addWeighted(steady_quanta, quantum, steady_quanta, 0.0, 0.0)
+
+    if config.speckle_model == "coherent":
+        intensity = _coherent_image(config, rng, echo, steady, noise, shape)
+        return PolarImage(intensity=intensity, labels=labels)
+
+    if echo is None:
+        mean_intensity = np.full(shape, noise, dtype=np.float32)
+    else:
         kernel = _ray_tables(config).sidelobe_kernel
         if kernel is not None:
-            mean_intensity = cv2.filter2D(
-                echo_quanta, cv2.CV_32F, kernel * np.float32(quantum), delta=noise, borderType=cv2.BORDER_CONSTANT
-            )
+            mean_intensity = cv2.filter2D(echo, cv2.CV_32F, kernel, delta=noise, borderType=cv2.BORDER_CONSTANT)
         else:
-            mean_intensity = cv2.addWeighted(echo_quanta, quantum, echo_quanta, 0.0, noise)
+            mean_intensity = cv2.add(echo, noise)
     if config.speckle_enabled:
         intensity = _apply_speckle(config, rng, mean_intensity)
     else:
@@ -252,14 +307,166 @@ def form_polar_image(
     return PolarImage(intensity=intensity, labels=labels)
 
 
+@dataclasses.dataclass
+class _Echoes:
+    """Per-echo quantities of one set of hits, ready for accumulation."""
+
+    energy: np.ndarray
+    """(n,) float32 echo energy per bin of its footprint (all parts)."""
+    steady: tuple[np.ndarray, np.ndarray] | None
+    """(indices, float32 energies) of the echoes with a steady (glint) part and that part, or None."""
+    first_bin: np.ndarray
+    stop_bin: np.ndarray
+    beam: np.ndarray
+    slot_offset: np.ndarray
+
+
 def _accumulate_echo(
-    config: SonarConfig, hits: RayHits, surfaces: _SurfaceTables
-) -> tuple[tuple[int, ...], list[np.ndarray], float] | None:
-    """Echo per label class as (labels, [range-major float32 images in quanta], quantum), or None."""
+    config: SonarConfig, hits: RayHits, paths: tuple[EchoPaths, ...], surfaces: _SurfaceTables
+) -> tuple[tuple[int, ...], list[np.ndarray], np.ndarray, float] | None:
+    """Echo per label class and the steady (glint) part as (labels, [range-major float32 images in
+    quanta], steady image in quanta, quantum), or None when nothing returns."""
     if not surfaces.label_values:
         return None
     tables = _ray_tables(config)
     num_bins, num_beams = config.num_range_bins, config.num_beams
+    want_steady = config.speckle_model == "coherent" and config.glint_steady_fraction > 0
+    sets = []
+    primary = _primary_echoes(config, tables, surfaces, hits, want_steady)
+    if primary is not None:
+        sets.append(primary)
+    for path in paths:
+        echoes = _path_echoes(config, tables, surfaces, path, want_steady)
+        if echoes is not None:
+            sets.append(echoes)
+    if not sets:
+        return None
+
+    # Float32 summation error is far below the 2x headroom between 2^51 and 2^52.
+    total = sum(float(cv2.sumElems(e.energy)[0]) for e in sets)
+    if want_steady:
+        total += sum(float(np.sum(e.steady[1])) for e in sets if e.steady is not None)
+    if not total > 0:
+        return None
+    quanta_per_unit = 2.0 ** math.floor(_EXACT_SUM_BITS - math.log2(total))
+    num_classes = len(surfaces.label_values)
+    steady_offset = num_classes * (num_bins + 1) * num_beams
+    keys, weights = [], []
+    for e in sets:
+        quanta = e.energy
+        quanta *= np.float32(quanta_per_unit)  # times a power of two: exact
+        np.rint(quanta, out=quanta)
+        first_key = e.first_bin * num_beams
+        first_key += e.beam
+        stop_key = (e.stop_bin - e.first_bin) * num_beams
+        stop_key += first_key
+        keys += [first_key + e.slot_offset, stop_key + e.slot_offset]
+        weights += [quanta, -quanta]
+        if want_steady and e.steady is not None and e.steady[0].size:
+            glints, glint = e.steady
+            glint *= np.float32(quanta_per_unit)
+            np.rint(glint, out=glint)
+            keys += [first_key[glints] + steady_offset, stop_key[glints] + steady_offset]
+            weights += [glint, -glint]
+
+    slots = num_classes + (1 if want_steady else 0)
+    rows = slots * (num_bins + 1)
+    difference = np.bincount(np.concatenate(keys), np.concatenate(weights), minlength=rows * num_beams)
+    sums = cv2.integral(difference.reshape(rows, num_beams), sum=_scratch("sums", (rows + 1, num_beams + 1), np.float64))
+    running = cv2.subtract(
+        sums[1:, 1:], sums[1:, :-1], dst=_scratch("running", (rows, num_beams), np.float32), dtype=cv2.CV_32F
+    )
+    stride = num_bins + 1
+    class_quanta = [running[k * stride : k * stride + num_bins] for k in range(num_classes)]
+    if want_steady:
+        steady_quanta = running[num_classes * stride : num_classes * stride + num_bins]
+    else:
+        steady_quanta = np.zeros((num_bins, num_beams), dtype=np.float32)
+    return surfaces.label_values, class_quanta, steady_quanta, 1.0 / quanta_per_unit
+
+
+def _footprint_bins(config: SonarConfig, r: np.ndarray, cos_incidence: np.ndarray, elevation_slope: np.ndarray,
+                    azimuth_slope: np.ndarray) -> np.ndarray:
+    """Range bins a ray's cone covers on a surface (see the module docstring), int32 in [1, cap]."""
+    footprint = np.abs(elevation_slope, out=elevation_slope)
+    footprint += np.abs(azimuth_slope, out=azimuth_slope)
+    footprint *= r
+    footprint /= cos_incidence
+    np.ceil(footprint, out=footprint)
+    np.fmax(footprint, np.float32(1.0), out=footprint)  # fmax/fmin: a NaN (no normal) gives 1 bin
+    np.fmin(footprint, np.float32(config.max_footprint_bins), out=footprint)
+    return footprint.astype(np.int32)
+
+
+def _lobe(config: SonarConfig, cos_angle: np.ndarray) -> np.ndarray:
+    """The specular lobe's shape cos^p of a float32 array of cosines in [1e-3, 1]."""
+    lobe = cv2.log(cos_angle)
+    lobe *= np.float32(config.specular_exponent)
+    lobe = cv2.exp(lobe, dst=lobe)
+    return lobe.reshape(-1)
+
+
+def _finish_echoes(
+    config: SonarConfig,
+    tables: _RayTables,
+    surfaces: _SurfaceTables,
+    r: np.ndarray,
+    geom: np.ndarray,
+    cos_incidence: np.ndarray,
+    lobe_shape: np.ndarray,
+    footprint_bins: np.ndarray,
+    weight: np.ndarray,
+    beam: np.ndarray,
+    path_gain: np.ndarray | None,
+    outside: np.ndarray | None,
+    want_steady: bool,
+) -> _Echoes:
+    """Energy per footprint bin, steady part, bin span and slot of every echo.
+
+    cos_incidence: the diffuse law's cosine (bistatic: the geometric mean of the two); lobe_shape:
+    cos^p of the specular angle. The scattering is (1 - f) cos + f lobe with f the geom's specular share.
+    """
+    num_bins = config.num_range_bins
+    centre_bin = r - np.float32(config.range_min_m)
+    centre_bin *= np.float32(1.0 / config.range_bin_m)
+    centre_bin = centre_bin.astype(np.int32)
+    np.clip(centre_bin, 0, num_bins - 1, out=centre_bin)  # float32 rounding just below range_max_m
+
+    base, slot_offset, specular = surfaces.lookup(geom)
+    base *= weight
+    base *= np.take(tables.gain, centre_bin)
+    if path_gain is not None:
+        base *= path_gain
+    base /= footprint_bins
+    if outside is not None:
+        np.copyto(base, np.float32(0.0), where=outside)
+    if isinstance(specular, np.ndarray):
+        lobe = lobe_shape * specular
+        scattering = cos_incidence - cos_incidence * specular
+        scattering += lobe
+    else:
+        lobe = lobe_shape * np.float32(specular) if specular > 0 else None
+        scattering = cos_incidence * np.float32(1.0 - specular)
+        if lobe is not None:
+            scattering += lobe
+    energy = scattering
+    energy *= base
+    steady = None
+    if want_steady and lobe is not None:
+        # Only echoes whose lobe matters carry a steady part (the rest would add zeros).
+        glints = np.flatnonzero(lobe_shape > np.float32(_GLINT_THRESHOLD))
+        steady = (glints, base[glints] * lobe[glints] * np.float32(config.glint_steady_fraction))
+
+    first_bin = centre_bin - (footprint_bins >> 1)
+    np.clip(first_bin, 0, num_bins, out=first_bin)
+    stop_bin = np.minimum(first_bin + footprint_bins, num_bins)
+    return _Echoes(energy, steady, first_bin, stop_bin, beam, slot_offset)
+
+
+def _primary_echoes(
+    config: SonarConfig, tables: _RayTables, surfaces: _SurfaceTables, hits: RayHits, want_steady: bool
+) -> _Echoes | None:
+    """The first hit of every ray, straight back (the classic image)."""
     distance, geom = hits.distance_m, hits.geom_id
     in_window = (geom >= 0) & (distance >= config.range_min_m) & (distance < config.range_max_m)
     if not in_window.any():
@@ -271,77 +478,74 @@ def _accumulate_echo(
     if outside is not None:
         np.copyto(r, np.float32(config.range_min_m), where=outside)
     normal = np.asarray(hits.normal, dtype=np.float32)
-    tangents = (tables.minus_direction, tables.elevation_tangent, tables.azimuth_tangent)
-    weight, beam = tables.weight, tables.beam
     count = r.shape[0]
 
     # Per-ray dot products of the normal with -direction and the two scaled tangents.
     normal = normal.reshape(count, 1, 3)
     cos_incidence, elevation_slope, azimuth_slope = (
-        cv2.transform(cv2.multiply(normal, vectors), _SUM_CHANNELS).reshape(count) for vectors in tangents
+        cv2.transform(cv2.multiply(normal, vectors), _SUM_CHANNELS).reshape(count)
+        for vectors in (tables.minus_direction, tables.elevation_tangent, tables.azimuth_tangent)
     )
     np.maximum(cos_incidence, np.float32(_MIN_COS_INCIDENCE), out=cos_incidence)
     np.minimum(cos_incidence, np.float32(1.0), out=cos_incidence)
-    footprint = np.abs(elevation_slope, out=elevation_slope)
-    footprint += np.abs(azimuth_slope, out=azimuth_slope)
-    footprint *= r
-    footprint /= cos_incidence
-    np.ceil(footprint, out=footprint)
-    np.fmax(footprint, np.float32(1.0), out=footprint)  # fmax/fmin: a NaN (no normal) gives 1 bin
-    np.fmin(footprint, np.float32(config.max_footprint_bins), out=footprint)
-    footprint_bins = footprint.astype(np.int32)
+    footprint_bins = _footprint_bins(config, r, cos_incidence, elevation_slope, azimuth_slope)
+    lobe_shape = _lobe(config, cos_incidence)
+    return _finish_echoes(config, tables, surfaces, r, geom, cos_incidence, lobe_shape, footprint_bins,
+                          tables.weight, tables.beam, None, outside, want_steady)
 
-    centre_bin = r - np.float32(config.range_min_m)
-    centre_bin *= np.float32(1.0 / config.range_bin_m)
-    centre_bin = centre_bin.astype(np.int32)
-    np.minimum(centre_bin, num_bins - 1, out=centre_bin)  # float32 rounding just below range_max_m
 
-    f = config.specular_fraction
-    scattering = cos_incidence * np.float32(1.0 - f)
-    if f > 0:
-        lobe = cv2.log(cos_incidence)
-        lobe *= np.float32(config.specular_exponent)
-        lobe = cv2.exp(lobe, dst=lobe)
-        lobe *= np.float32(f)
-        scattering += lobe.reshape(count)
-    energy, slot_offset = surfaces.lookup(geom)
-    energy *= weight
-    energy *= np.take(tables.gain, centre_bin)
-    energy *= scattering
-    energy /= footprint
-    if outside is not None:
-        np.copyto(energy, np.float32(0.0), where=outside)
+def _dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products of two (n, 3) float32 arrays."""
+    return np.einsum("ij,ij->i", a, b)
 
-    # Float32 summation error is far below the 2x headroom between 2^51 and 2^52.
-    total = float(cv2.sumElems(energy)[0])
-    if not total > 0:
+
+def _path_echoes(
+    config: SonarConfig, tables: _RayTables, surfaces: _SurfaceTables, paths: EchoPaths, want_steady: bool
+) -> _Echoes | None:
+    """Echoes of secondary paths, with the scattering law of the first hits (bistatic where the
+    path arrives and leaves along different directions)."""
+    r = np.asarray(paths.range_m, dtype=np.float32)
+    geom = np.asarray(paths.geom_id)
+    in_window = (geom >= 0) & (r >= config.range_min_m) & (r < config.range_max_m)
+    if paths.beam is not None:
+        in_window &= (paths.beam >= 0) & (paths.beam < config.num_beams)
+    if not in_window.any():
         return None
-    quanta_per_unit = 2.0 ** math.floor(_EXACT_SUM_BITS - math.log2(total))
-    quanta = energy
-    quanta *= np.float32(quanta_per_unit)  # times a power of two: exact
-    np.rint(quanta, out=quanta)
-
-    first_bin = centre_bin - (footprint_bins >> 1)
-    np.clip(first_bin, 0, num_bins, out=first_bin)
-    stop_bin = np.minimum(first_bin + footprint_bins, num_bins)
-    first_key = first_bin * num_beams
-    first_key += beam
-    first_key += slot_offset
-    stop_key = (stop_bin - first_bin) * num_beams
-    stop_key += first_key
-
-    num_classes = len(surfaces.label_values)
-    rows = num_classes * (num_bins + 1)
-    keys = np.concatenate([first_key, stop_key])
-    weights = np.concatenate([quanta, -quanta])
-    difference = np.bincount(keys, weights, minlength=rows * num_beams)
-    sums = cv2.integral(difference.reshape(rows, num_beams), sum=_scratch("sums", (rows + 1, num_beams + 1), np.float64))
-    running = cv2.subtract(
-        sums[1:, 1:], sums[1:, :-1], dst=_scratch("running", (rows, num_beams), np.float32), dtype=cv2.CV_32F
-    )
-    stride = num_bins + 1
-    class_quanta = [running[k * stride : k * stride + num_bins] for k in range(num_classes)]
-    return surfaces.label_values, class_quanta, 1.0 / quanta_per_unit
+    keep = np.flatnonzero(in_window)
+    ray = np.asarray(paths.ray_index)[keep]
+    r = r[keep]
+    geom = geom[keep]
+    normal = np.asarray(paths.normal, dtype=np.float32)[keep]
+    minus_direction = tables.minus_direction.reshape(-1, 3)[ray]
+    elevation_slope = _dots(normal, tables.elevation_tangent.reshape(-1, 3)[ray])
+    azimuth_slope = _dots(normal, tables.azimuth_tangent.reshape(-1, 3)[ray])
+    if paths.incident is None:
+        cos_incidence = _dots(normal, minus_direction)
+        np.clip(cos_incidence, np.float32(_MIN_COS_INCIDENCE), np.float32(1.0), out=cos_incidence)
+        diffuse = cos_incidence
+        half_cos = cos_incidence
+    else:
+        incident = np.asarray(paths.incident, dtype=np.float32)[keep]
+        scattered = np.asarray(paths.scattered, dtype=np.float32)[keep]
+        cos_in = np.clip(-_dots(normal, incident), _MIN_COS_INCIDENCE, 1.0).astype(np.float32)
+        cos_out = np.clip(_dots(normal, scattered), _MIN_COS_INCIDENCE, 1.0).astype(np.float32)
+        # Bistatic Lambert (the geometric mean of the two cosines: cos i when they coincide) and the
+        # specular lobe about the bisector of the two directions.
+        diffuse = np.sqrt(cos_in * cos_out)
+        half = scattered - incident
+        half /= np.maximum(np.linalg.norm(half, axis=1, keepdims=True), np.float32(1e-12))
+        half_cos = np.clip(_dots(normal, half), _MIN_COS_INCIDENCE, 1.0).astype(np.float32)
+        cos_incidence = cos_in
+    footprint_bins = _footprint_bins(config, r, np.maximum(cos_incidence, np.float32(_MIN_COS_INCIDENCE)),
+                                     elevation_slope.astype(np.float32), azimuth_slope.astype(np.float32))
+    if paths.extent_m is not None:
+        extent_bins = np.ceil(np.asarray(paths.extent_m, dtype=np.float32)[keep] / np.float32(config.range_bin_m))
+        footprint_bins = np.maximum(footprint_bins, extent_bins.astype(np.int32))
+    lobe_shape = _lobe(config, half_cos.astype(np.float32))
+    beam = tables.beam[ray] if paths.beam is None else np.asarray(paths.beam, dtype=np.int32)[keep]
+    path_gain = np.asarray(paths.path_gain, dtype=np.float32)[keep]
+    return _finish_echoes(config, tables, surfaces, r, geom, diffuse.astype(np.float32), lobe_shape,
+                          footprint_bins, tables.weight[ray], beam, path_gain, None, want_steady)
 
 
 def _dominant_labels(
@@ -370,6 +574,118 @@ def _sidelobe_kernel(config: SonarConfig) -> np.ndarray:
     kernel = level / np.maximum(offsets**2, 1.0)
     kernel[config.sidelobe_extent_beams] = 1.0
     return kernel.astype(np.float32).reshape(-1, 1)
+
+
+_BORDER = cv2.BORDER_REFLECT
+"""Border rule of the point-spread filters: the image edge mirrors, so a flat noise floor stays flat
+up to the edge (the field beyond the window is unknown, not silent)."""
+
+_ONE = np.ones((1, 1), dtype=np.float32)
+"""Identity kernel (the unfiltered axis of a separable filter)."""
+
+
+def _gaussian_amplitude_kernel(sigma: float) -> np.ndarray:
+    """Gaussian amplitude kernel of standard deviation `sigma` cells, sum of squares 1 ([1] for 0)."""
+    if sigma <= 0:
+        return np.ones(1, dtype=np.float32)
+    half = max(1, int(math.ceil(3.0 * sigma)))
+    offsets = np.arange(-half, half + 1, dtype=np.float64)
+    kernel = np.exp(-0.5 * (offsets / sigma) ** 2)
+    return (kernel / np.sqrt(np.sum(kernel**2))).astype(np.float32)
+
+
+def _psf_beam_kernel(config: SonarConfig) -> np.ndarray:
+    """Amplitude point-spread function across beams: the Gaussian main lobe, then side lobes.
+
+    Side lobe k (k = 1 .. sidelobe_extent_beams) sits k + 1 beams from the centre, beyond the main
+    lobe, at intensity level / k^2 relative to the main lobe's peak. The kernel is normalised to a
+    sum of squares of 1, so the point-spread function conserves echo energy.
+    """
+    main = _gaussian_amplitude_kernel(config.psf_beams).astype(np.float64)
+    main /= main.max()
+    if config.sidelobe_level_db is None:
+        kernel = main
+    else:
+        level = 10.0 ** (config.sidelobe_level_db / 10.0)
+        half = max(main.size // 2, config.sidelobe_extent_beams + 1)
+        kernel = np.zeros(2 * half + 1)
+        kernel[half - main.size // 2 : half + main.size // 2 + 1] = main
+        for k in range(1, config.sidelobe_extent_beams + 1):
+            amplitude = math.sqrt(level) / k
+            for offset in (-(k + 1), k + 1):
+                kernel[half + offset] = max(kernel[half + offset], amplitude)
+    return (kernel / np.sqrt(np.sum(kernel**2))).astype(np.float32)
+
+
+def _uniform_angle(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
+    """Independent phases uniform on [0, 2 pi) (24-bit grid, as `_log_uniform`), float32 of `shape`."""
+    count = shape[0] * shape[1]
+    words = rng.bit_generator.random_raw((count + 1) // 2)
+    top_bits = np.right_shift(words.view(np.uint32)[:count], 32 - _UNIFORM_BITS).reshape(shape).view(np.int32)
+    return cv2.add(top_bits, 0.5, dtype=cv2.CV_32F) * np.float32(2.0 * math.pi / 2**_UNIFORM_BITS)
+
+
+def _coherent_image(
+    config: SonarConfig,
+    rng: np.random.Generator,
+    echo: np.ndarray | None,
+    steady: np.ndarray | None,
+    noise: float,
+    shape: tuple[int, int],
+) -> np.ndarray:
+    """Detected intensity of the coherent model (see the module docstring).
+
+    Per cell: complex amplitude sqrt(D) * CN(0, 1) + sqrt(S) * exp(i phi), with D the diffuse echo
+    plus the far side-lobe pedestal plus the noise floor and S the steady (glint) echo; then the
+    separable amplitude point-spread function (beam x pulse); then |.|^2. With speckle off, the
+    expected value of that: (D + S) convolved with the squared kernels.
+    """
+    tables = _ray_tables(config)
+    if echo is None:
+        diffuse = np.full(shape, noise, dtype=np.float32)
+        steady = None
+    else:
+        diffuse = cv2.subtract(echo, steady)
+        np.maximum(diffuse, np.float32(0.0), out=diffuse)  # float32 rounding of a glint-only cell
+        if config.sidelobe_floor_db is not None:
+            row_sum = cv2.reduce(echo, 1, cv2.REDUCE_SUM)
+            diffuse += row_sum * np.float32(10.0 ** (config.sidelobe_floor_db / 10.0))
+        diffuse = cv2.add(diffuse, noise) if noise > 0 else diffuse
+    beam_kernel, range_kernel = tables.psf_beam_kernel, tables.psf_range_kernel
+    blurs = beam_kernel.size > 1 or range_kernel.size > 1
+    detection = tables.detection_kernel
+    if not config.speckle_enabled:
+        mean = diffuse if steady is None else cv2.add(diffuse, steady)
+        if blurs:
+            mean = cv2.sepFilter2D(mean, cv2.CV_32F, beam_kernel**2, range_kernel**2, borderType=_BORDER)
+        if detection is not None:
+            mean = cv2.sepFilter2D(mean, cv2.CV_32F, _ONE, detection, borderType=_BORDER)
+        return mean
+    looks = int(config.speckle_looks)
+    glints = steady is not None and cv2.countNonZero(steady) > 0
+    glint_amplitude = cv2.sqrt(steady) if glints else None
+    intensity = None
+    for _ in range(looks):
+        # Rayleigh amplitude sqrt(-ln U) with a uniform phase: a unit circular complex Gaussian.
+        magnitude = _log_uniform(rng, shape)
+        cv2.multiply(magnitude, diffuse, dst=magnitude, scale=-1.0)
+        cv2.sqrt(magnitude, dst=magnitude)
+        real, imaginary = cv2.polarToCart(magnitude, _uniform_angle(rng, shape))
+        if glints:
+            glint_real, glint_imaginary = cv2.polarToCart(glint_amplitude, _uniform_angle(rng, shape))
+            cv2.add(real, glint_real, dst=real)
+            cv2.add(imaginary, glint_imaginary, dst=imaginary)
+        if blurs:
+            real = cv2.sepFilter2D(real, cv2.CV_32F, beam_kernel, range_kernel, borderType=_BORDER)
+            imaginary = cv2.sepFilter2D(imaginary, cv2.CV_32F, beam_kernel, range_kernel, borderType=_BORDER)
+        look = cv2.multiply(real, real)
+        look = cv2.add(look, cv2.multiply(imaginary, imaginary), dst=look)
+        intensity = look if intensity is None else cv2.add(intensity, look, dst=intensity)
+    if looks > 1:
+        intensity *= np.float32(1.0 / looks)
+    if detection is not None:
+        intensity = cv2.sepFilter2D(intensity, cv2.CV_32F, _ONE, detection, borderType=_BORDER)
+    return intensity
 
 
 def _log_uniform(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
@@ -410,6 +726,8 @@ def intensity_to_uint8(config: SonarConfig, intensity: np.ndarray) -> np.ndarray
     values = np.asarray(intensity, dtype=np.float32)
     shape = values.shape
     grid = values.reshape(1, -1) if values.ndim != 2 else values
+    if config.display_power > 0:
+        return _power_to_uint8(config, grid).reshape(shape)
     scale = 255.0 / config.display_range_db * 10.0 / math.log(10.0)
     offset = -config.display_floor_db * 255.0 / config.display_range_db
     # Clamping ln(intensity) where the level is 1/4 keeps the level positive before
@@ -419,6 +737,19 @@ def intensity_to_uint8(config: SonarConfig, intensity: np.ndarray) -> np.ndarray
     logs = cv2.log(grid)
     np.fmax(logs, np.float32(log_floor), out=logs)  # also maps ln 0 = -inf and NaN (x <= 0) to the floor
     return cv2.convertScaleAbs(logs, alpha=scale, beta=offset - 0.5).reshape(shape)
+
+
+def _power_to_uint8(config: SonarConfig, grid: np.ndarray) -> np.ndarray:
+    """The Box-Cox display law of power p > 0: level = 255 (I^p - F^p) / (W^p - F^p), clipped,
+    with F and W the intensities of the display floor and of floor + span."""
+    p = config.display_power
+    floor_p = 10.0 ** (p * config.display_floor_db / 10.0)
+    white_p = 10.0 ** (p * (config.display_floor_db + config.display_range_db) / 10.0)
+    scale = 255.0 / (white_p - floor_p)
+    offset = -floor_p * scale
+    powered = cv2.pow(np.maximum(grid, np.float32(0.0)), p)
+    np.fmax(powered, np.float32((0.25 - offset) / scale), out=powered)  # level >= 1/4 before |.|; NaN -> floor
+    return cv2.convertScaleAbs(powered, alpha=scale, beta=offset - 0.5)
 
 
 def label_box(labels: np.ndarray, label: int) -> ImageBox | None:

@@ -91,24 +91,33 @@
       <geom class="sonar" type="cylinder" size="0.042 0.008" pos="0 0 0.128" material="metal"/>
     </body>
 
-    <!-- Car tyre, upright (axis along y): a ring of 16 capsules, 0.64 m across, 0.2 m wide. -->
+    <!-- Car tyre, upright (axis along y): a ring of 24 capsules, 0.64 m across, 0.2 m wide (the real
+         frames show it lying flat, i.e. the sideways pose). -->
     <body name="debris/large-tire" mocap="true" childclass="fls">
       <geom class="sonar" type="capsule" fromto="0.260 -0.04 0.320 0.260 0.04 0.320" size="0.06" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="0.240 -0.04 0.419 0.240 0.04 0.419" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.251 -0.04 0.387 0.251 0.04 0.387" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.225 -0.04 0.450 0.225 0.04 0.450" size="0.06" material="rubber"/>
       <geom class="sonar" type="capsule" fromto="0.184 -0.04 0.504 0.184 0.04 0.504" size="0.06" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="0.099 -0.04 0.560 0.099 0.04 0.560" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.130 -0.04 0.545 0.130 0.04 0.545" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.067 -0.04 0.571 0.067 0.04 0.571" size="0.06" material="rubber"/>
       <geom class="sonar" type="capsule" fromto="0.000 -0.04 0.580 0.000 0.04 0.580" size="0.06" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="-0.099 -0.04 0.560 -0.099 0.04 0.560" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.067 -0.04 0.571 -0.067 0.04 0.571" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.130 -0.04 0.545 -0.130 0.04 0.545" size="0.06" material="rubber"/>
       <geom class="sonar" type="capsule" fromto="-0.184 -0.04 0.504 -0.184 0.04 0.504" size="0.06" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="-0.240 -0.04 0.419 -0.240 0.04 0.419" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.225 -0.04 0.450 -0.225 0.04 0.450" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.251 -0.04 0.387 -0.251 0.04 0.387" size="0.06" material="rubber"/>
       <geom class="sonar" type="capsule" fromto="-0.260 -0.04 0.320 -0.260 0.04 0.320" size="0.06" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="-0.240 -0.04 0.221 -0.240 0.04 0.221" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.251 -0.04 0.253 -0.251 0.04 0.253" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.225 -0.04 0.190 -0.225 0.04 0.190" size="0.06" material="rubber"/>
       <geom class="sonar" type="capsule" fromto="-0.184 -0.04 0.136 -0.184 0.04 0.136" size="0.06" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="-0.099 -0.04 0.080 -0.099 0.04 0.080" size="0.06" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="0.000 -0.04 0.060 0.000 0.04 0.060" size="0.06" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="0.099 -0.04 0.080 0.099 0.04 0.080" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.130 -0.04 0.095 -0.130 0.04 0.095" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.067 -0.04 0.069 -0.067 0.04 0.069" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.000 -0.04 0.060 -0.000 0.04 0.060" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.067 -0.04 0.069 0.067 0.04 0.069" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.130 -0.04 0.095 0.130 0.04 0.095" size="0.06" material="rubber"/>
       <geom class="sonar" type="capsule" fromto="0.184 -0.04 0.136 0.184 0.04 0.136" size="0.06" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="0.240 -0.04 0.221 0.240 0.04 0.221" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.225 -0.04 0.190 0.225 0.04 0.190" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.251 -0.04 0.253 0.251 0.04 0.253" size="0.06" material="rubber"/>
     </body>
 
     <body name="debris/metal-bottle" mocap="true" childclass="fls">
@@ -134,17 +143,17 @@
       <geom class="sonar" type="cylinder" size="0.014 0.02" pos="0 0 0.285" material="plastic"/>
     </body>
 
-    <!-- 63 mm PVC pipe, half a metre long. -->
+    <!-- 63 mm PVC pipe, 0.3 m long (the real crops, 35 beam widths at about 2.4 m, hold about 0.33 m). -->
     <body name="debris/plastic-pipe" mocap="true" childclass="fls">
-      <geom class="sonar" type="cylinder" size="0.032 0.25" pos="0 0 0.25" material="plastic"/>
+      <geom class="sonar" type="cylinder" size="0.032 0.15" pos="0 0 0.15" material="plastic"/>
     </body>
 
     <!-- Three-blade outboard propeller lying flat: hub and pitched blades. -->
     <body name="debris/plastic-propeller" mocap="true" childclass="fls">
       <geom class="sonar" type="cylinder" size="0.03 0.03" pos="0 0 0.03" material="plastic"/>
-      <geom class="sonar" type="box" size="0.055 0.025 0.003" pos="0.085 0.000 0.03" quat="0.9659 0.2588 0 0" material="plastic"/>
-      <geom class="sonar" type="box" size="0.055 0.025 0.003" pos="-0.042 0.074 0.03" quat="0.4830 0.1294 0.2241 0.8365" material="plastic"/>
-      <geom class="sonar" type="box" size="0.055 0.025 0.003" pos="-0.043 -0.074 0.03" quat="-0.4830 -0.1294 0.2241 0.8365" material="plastic"/>
+      <geom class="sonar" type="box" size="0.06 0.04 0.004" pos="0.09 0.000 0.03" quat="0.9659 0.2588 0 0" material="plastic"/>
+      <geom class="sonar" type="box" size="0.06 0.04 0.004" pos="-0.045 0.078 0.03" quat="0.4830 0.1294 0.2241 0.8365" material="plastic"/>
+      <geom class="sonar" type="box" size="0.06 0.04 0.004" pos="-0.045 -0.078 0.03" quat="-0.4830 -0.1294 0.2241 0.8365" material="plastic"/>
     </body>
 
     <!-- Round-bellied flask. -->
@@ -153,36 +162,53 @@
       <geom class="sonar" type="cylinder" size="0.012 0.025" pos="0 0 0.11" material="clear_glass"/>
     </body>
 
-    <!-- The empty turntable the real data was recorded on: a disc on a pedestal, top at 0.13 m. -->
+    <!-- The turntable the real data was recorded on: a square plate on a low base, with a hub and two
+      bolt heads at its centre (the empty plate's few glints). sim.physics resizes the plate and moves
+      it to the appearance's height (sim/appearance.py: plate_side_m, plate_top_m); the plate's top
+      is what objects rest on. -->
     <body name="debris/rotating-platform" mocap="true" childclass="fls">
-      <geom class="sonar" type="cylinder" size="0.06 0.05" pos="0 0 0.05" material="platform"/>
-      <geom class="sonar" type="cylinder" size="0.25 0.015" pos="0 0 0.115" material="platform"/>
+      <geom name="platform_plate" class="sonar" type="box" size="0.22 0.22 0.005" pos="0 0 0.025" material="platform"/>
+      <geom name="platform_base" class="sonar" type="cylinder" size="0.08 0.01" pos="0 0 0.01" material="platform"/>
+      <geom class="sonar" type="cylinder" size="0.02 0.003" pos="0 0 0.033" material="metal"/>
+      <geom class="sonar" type="cylinder" size="0.008 0.004" pos="0.06 0.03 0.034" material="metal"/>
+      <geom class="sonar" type="cylinder" size="0.008 0.004" pos="-0.05 -0.05 0.034" material="metal"/>
     </body>
 
-    <!-- Wheelbarrow tyre, upright: a ring of 12 capsules, 0.26 m across. -->
+    <!-- Wheelbarrow wheel lying flat (the real "standing" frames show the same ring at every aspect):
+         a tyre of 20 vertical capsules 0.26 m across, a thin steel rim disc and a hub. -->
     <body name="debris/small-tire" mocap="true" childclass="fls">
-      <geom class="sonar" type="capsule" fromto="0.100 -0.015 0.130 0.100 0.015 0.130" size="0.03" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="0.087 -0.015 0.180 0.087 0.015 0.180" size="0.03" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="0.050 -0.015 0.217 0.050 0.015 0.217" size="0.03" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="0.000 -0.015 0.230 0.000 0.015 0.230" size="0.03" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="-0.050 -0.015 0.217 -0.050 0.015 0.217" size="0.03" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="-0.087 -0.015 0.180 -0.087 0.015 0.180" size="0.03" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="-0.100 -0.015 0.130 -0.100 0.015 0.130" size="0.03" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="-0.087 -0.015 0.080 -0.087 0.015 0.080" size="0.03" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="-0.050 -0.015 0.043 -0.050 0.015 0.043" size="0.03" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="0.000 -0.015 0.030 0.000 0.015 0.030" size="0.03" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="0.050 -0.015 0.043 0.050 0.015 0.043" size="0.03" material="rubber"/>
-      <geom class="sonar" type="capsule" fromto="0.087 -0.015 0.080 0.087 0.015 0.080" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.100 0.000 0.030 0.100 0.000 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.095 0.031 0.030 0.095 0.031 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.081 0.059 0.030 0.081 0.059 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.059 0.081 0.030 0.059 0.081 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.031 0.095 0.030 0.031 0.095 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.000 0.100 0.030 0.000 0.100 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.031 0.095 0.030 -0.031 0.095 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.059 0.081 0.030 -0.059 0.081 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.081 0.059 0.030 -0.081 0.059 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.095 0.031 0.030 -0.095 0.031 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.100 0.000 0.030 -0.100 0.000 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.095 -0.031 0.030 -0.095 -0.031 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.081 -0.059 0.030 -0.081 -0.059 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.059 -0.081 0.030 -0.059 -0.081 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.031 -0.095 0.030 -0.031 -0.095 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.000 -0.100 0.030 -0.000 -0.100 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.031 -0.095 0.030 0.031 -0.095 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.059 -0.081 0.030 0.059 -0.081 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.081 -0.059 0.030 0.081 -0.059 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.095 -0.031 0.030 0.095 -0.031 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="cylinder" size="0.075 0.003" pos="0 0 0.045" material="metal"/>
+      <geom class="sonar" type="cylinder" size="0.025 0.04" pos="0 0 0.045" material="metal"/>
     </body>
 
-    <!-- Flanged gate valve with a spoked handwheel. -->
+    <!-- Flanged gate valve, 0.3 m across the flanges, with a 0.2 m stem and a 0.3 m lever on top. -->
     <body name="debris/valve" mocap="true" childclass="fls">
-      <geom class="sonar" type="cylinder" fromto="-0.06 0 0.055 0.06 0 0.055" size="0.035" material="metal"/>
-      <geom class="sonar" type="cylinder" fromto="-0.075 0 0.055 -0.06 0 0.055" size="0.055" material="metal"/>
-      <geom class="sonar" type="cylinder" fromto="0.06 0 0.055 0.075 0 0.055" size="0.055" material="metal"/>
-      <geom class="sonar" type="cylinder" size="0.02 0.04" pos="0 0 0.12" material="metal"/>
-      <geom class="sonar" type="box" size="0.07 0.006 0.006" pos="0 0 0.166" euler="0 0 45" material="metal"/>
-      <geom class="sonar" type="box" size="0.07 0.006 0.006" pos="0 0 0.166" euler="0 0 -45" material="metal"/>
+      <geom class="sonar" type="cylinder" fromto="-0.13 0 0.06 0.13 0 0.06" size="0.04" material="metal"/>
+      <geom class="sonar" type="cylinder" fromto="-0.15 0 0.06 -0.13 0 0.06" size="0.06" material="metal"/>
+      <geom class="sonar" type="cylinder" fromto="0.13 0 0.06 0.15 0 0.06" size="0.06" material="metal"/>
+      <geom class="sonar" type="box" size="0.05 0.045 0.05" pos="0 0 0.09" material="metal"/>
+      <geom class="sonar" type="cylinder" size="0.015 0.1" pos="0 0 0.24" material="metal"/>
+      <geom class="sonar" type="box" size="0.15 0.01 0.008" pos="0 0 0.34" euler="0 0 60" material="metal"/>
     </body>
 
     <!-- Combination spanner lying flat, 0.28 m long. -->

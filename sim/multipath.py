@@ -1,0 +1,165 @@
+"""Echo paths beyond a ray's first hit: thin shells and the object-support double bounce.
+
+Each function turns the first hits of a look into `sonar_render.EchoPaths` (geometry and path
+gains only; the image formation applies the scattering law, the beam pattern and the gain).
+
+Shell terms (`shell_paths`), for rays whose first hit is a geom with transmission t > 0:
+
+    back wall      the ray crosses the wall (t), meets the inner side of the far wall (found
+                   analytically, `sim.shells`) and returns through the near wall (t): path gain t^2
+                   at the back wall's range, scattered by the back wall's own reflectivity.
+    reverberation  the wave that returned from the back wall is partly reflected by the inner side
+                   of the near wall and makes another round trip: echo k (k = 1 .. K) lies k wall
+                   separations behind the back wall, with path gain t^2 rho^k (rho: the object's
+                   reverberation, the product of the two inner reflections).
+    through        what lies behind the object (the plate, the seafloor) seen through both walls,
+                   each way: path gain t^4; found by casting the same rays again with the target's
+                   body excluded.
+
+Double bounce (`bounce_paths`): sensor -> support -> object -> sensor (and its reciprocal, which has
+the same length and adds the same energy). The support's top is a plane, so the bounced ray is the
+ray from the sensor's mirror image below the plane along the mirrored direction (image method):
+one `mj_multiRay` from the mirror point with the support's body excluded finds where each bounced
+ray meets the object. The echo is bistatic (it arrives along the mirrored ray and leaves towards the
+sensor), lands in the beam of the object point's bearing and at half the path length, and carries
+2 b (b: the support's specular reflection coefficient). At the foot of a face standing on the plate
+this is the corner (dihedral) return; higher up it draws the object's ghost behind it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sim.raycast import SonarRayCaster
+from sim.shells import exit_distance
+from sonar_render import EchoPaths, RayHits, SonarConfig
+
+
+def shell_paths(
+    caster: SonarRayCaster,
+    hits: RayHits,
+    rotation: np.ndarray,
+    geom_transmission: np.ndarray,
+    geom_reverberation: np.ndarray,
+    reverberation_echoes: int,
+    target_body_id: int,
+) -> list[EchoPaths]:
+    """Back-wall, reverberation and through echoes of the rays that hit a transmitting geom.
+
+    geom_transmission, geom_reverberation: per geom id, with one extra last entry (0) for id -1.
+    rotation: sensor-to-world rotation of the look (normals go back into the sensor frame).
+    """
+    config: SonarConfig = caster.config
+    transmission = np.take(geom_transmission, hits.geom_id)
+    rays = np.flatnonzero((transmission > 0) & (hits.distance_m > 0) & (hits.distance_m < config.range_max_m))
+    if rays.size == 0:
+        return []
+    origin = caster.origin.copy()
+    directions = caster.world_directions[rays]
+    entry = hits.distance_m[rays]
+    geoms = hits.geom_id[rays]
+    t = transmission[rays]
+    paths = []
+
+    exit_m, exit_normal = exit_distance(caster.model, caster.data, geoms, origin, directions, entry)
+    ok = np.flatnonzero(np.isfinite(exit_m))
+    parts: list[tuple[np.ndarray, ...]] = []  # (rays, range, normal, geom, gain), concatenated below
+    if ok.size:
+        inner = -(exit_normal[ok] @ rotation)  # the far wall's inner side faces the sensor
+        two_way = t[ok] ** 2
+        parts.append((rays[ok], exit_m[ok], inner, geoms[ok], two_way))
+        rho = np.take(geom_reverberation, geoms[ok])
+        separation = exit_m[ok] - entry[ok]
+        for k in range(1, reverberation_echoes + 1):
+            gain = two_way * rho**k
+            if not np.any(gain > 0):
+                break
+            parts.append((rays[ok], exit_m[ok] + k * separation, inner, geoms[ok], gain))
+
+    distance, geom, normal = caster.cast_subset(rays, origin, directions, target_body_id, config.range_max_m)
+    behind = np.flatnonzero((geom >= 0) & (distance > 0))
+    if behind.size:
+        parts.append((rays[behind], distance[behind], normal[behind] @ rotation, geom[behind], t[behind] ** 4))
+    if not parts:
+        return []
+    return [EchoPaths(*(np.concatenate(column) for column in zip(*parts)))]
+
+
+def bounce_paths(
+    caster: SonarRayCaster,
+    hits: RayHits,
+    rotation: np.ndarray,
+    support_geom_id: int,
+    support_body_id: int,
+    support_top_m: float,
+    bounce: float,
+    is_target: np.ndarray,
+    target_centre: np.ndarray,
+    radius_m: float,
+) -> EchoPaths | None:
+    """Object-support double-bounce echoes (see the module docstring).
+
+    support_top_m: world height of the support's top plane; support_body_id: excluded from the
+    mirrored cast (so the bounced rays pass up through the plate from below); is_target: per geom
+    id, with an extra last entry (False) for id -1; only support hits within `radius_m` (horizontal)
+    of `target_centre` are bounced.
+    """
+    config: SonarConfig = caster.config
+    if bounce <= 0:
+        return None
+    distance = hits.distance_m
+    origin = caster.origin.copy()
+    # Cheap preselection on range alone (a ball around the target), then the horizontal distance.
+    centre_range = float(np.linalg.norm(np.asarray(target_centre) - origin))
+    on_support = (hits.geom_id == support_geom_id) & (np.abs(distance - centre_range) <= radius_m)
+    rays = np.flatnonzero(on_support)
+    if rays.size == 0:
+        return None
+    directions = caster.world_directions[rays]
+    points = origin + directions * distance[rays, None]
+    near = np.hypot(points[:, 0] - target_centre[0], points[:, 1] - target_centre[1]) <= radius_m
+    rays, directions = rays[near], directions[near]
+    if rays.size == 0:
+        return None
+    mirror = origin.copy()
+    mirror[2] = 2.0 * support_top_m - origin[2]
+    mirrored = directions * np.array([1.0, 1.0, -1.0])
+    cutoff = 2.0 * config.range_max_m
+    travelled, geom, normal = caster.cast_subset(rays, mirror, mirrored, support_body_id, cutoff)
+    keep = (geom >= 0) & np.take(is_target, geom) & (travelled > distance[rays] + 1e-4)
+    if not keep.any():
+        return None
+    rays, geom, normal, travelled, mirrored = rays[keep], geom[keep], normal[keep], travelled[keep], mirrored[keep]
+    point = mirror + mirrored * travelled[:, None]
+    back = origin - point
+    back_m = np.linalg.norm(back, axis=1)
+    scattered = back / back_m[:, None]
+    local = (point - origin) @ rotation  # sensor frame: x forward, y port, z up
+    azimuth_deg = np.degrees(np.arctan2(-local[:, 1], local[:, 0]))
+    elevation_deg = np.degrees(np.arctan2(local[:, 2], np.hypot(local[:, 0], local[:, 1])))
+    beam = np.floor((azimuth_deg + 0.5 * config.azimuth_fov_deg) / config.beam_spacing_deg).astype(np.int64)
+    seen = (np.abs(elevation_deg) <= 0.5 * config.elevation_fov_deg) & (beam >= 0) & (beam < config.num_beams)
+    if not seen.any():
+        return None
+    incident = mirrored[seen] @ rotation
+    surface = normal[seen] @ rotation
+    facing = np.sum(surface * incident, axis=1) > 0
+    surface[facing] *= -1.0  # the side the bounced wave arrives at
+    return EchoPaths(
+        ray_index=rays[seen],
+        range_m=0.5 * (travelled[seen] + back_m[seen]),
+        normal=surface,
+        geom_id=geom[seen],
+        path_gain=np.full(int(seen.sum()), 2.0 * bounce),
+        incident=incident,
+        scattered=scattered[seen] @ rotation,
+        beam=beam[seen],
+    )
+
+
+def bounce_radius_m(half_extent_m: float, height_m: float, tilt_deg: float) -> float:
+    """How far from the target's centre support hits can bounce onto it: its half extent plus the
+    run of a ray that rises from the support to the target's top at the look's grazing angle."""
+    return half_extent_m + height_m / max(math.tan(math.radians(tilt_deg)), 0.05)
