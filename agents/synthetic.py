@@ -57,7 +57,7 @@ class Randomisation:
     speckle_looks: tuple[float, float] = (0.7, 2.0)
     """Speckle looks (1 = Rayleigh amplitude; more looks = weaker speckle); incoherent speckle model
     only (the coherent model is single-look, its correlation set by the point-spread function)."""
-    seafloor_reflectivity: tuple[float, float] = (0.025, 0.09)
+    seafloor_reflectivity: tuple[float, float] = (0.017, 0.055)
     """Backscatter of the sediment."""
     object_scale: tuple[float, float] = (0.85, 1.15)
     """Uniform size factor of the object."""

@@ -99,7 +99,7 @@ class SimAppearance:
     plate_bounce: float = 0.35
     """Specular (coherent) reflection coefficient of the plate's top for the object-support
     double bounce (intensity; 0 turns the double bounce off on the plate)."""
-    seafloor_reflectivity: float = 0.045
+    seafloor_reflectivity: float = 0.03
     """Diffuse backscatter of the seafloor (the real tank floor around the plate is 66 levels darker
     than the plate, about 6 dB at the plate's incidence)."""
     aim_height_fraction: float = 0.15

@@ -86,7 +86,7 @@ class SonarConfig:
     steady part (glints), convolved with the beam and pulse point-spread function, then detected
     (|.|^2): speckle correlated across beams and range like the real sonar's, Rician where glints
     dominate. ``incoherent``: the mean intensity times an independent Gamma(looks) draw per cell."""
-    psf_range_bins: float = 0.8
+    psf_range_bins: float = 0.55
     """Coherent model: standard deviation of the Gaussian pulse response along range (complex
     amplitude, in range bins); 0 leaves range samples uncorrelated."""
     psf_beams: float = 0.6
@@ -99,7 +99,7 @@ class SonarConfig:
     glint_steady_fraction: float = 1.0
     """Coherent model: share of the specular-lobe echo that is a steady (deterministic-amplitude)
     component, giving Rician statistics on glints; the rest is diffuse (Rayleigh)."""
-    speckle_looks: float = 4.0
+    speckle_looks: float = 3.0
     """Incoherent model: intensity per cell is mean * Gamma(looks, 1/looks); 1 gives Rayleigh amplitude.
     Coherent model: a whole number of independent looks (coherent fields with fresh phases, e.g. the
     raw range samples averaged into one range bin) whose detected intensities are averaged."""
@@ -109,13 +109,15 @@ class SonarConfig:
     """Each frame, every ray is moved to a random elevation inside its own elevation slice (drawn
     from the frame's generator): stratified sampling of the beam, so an object thinner than the
     ray spacing is hit in proportion to the share of the slice it covers instead of all or never."""
-    display_floor_db: float = -50.6
+    display_floor_db: float = -47.5
     """Intensity (dB re the relative unit) shown as 0 in the 8-bit image. The ARIS defaults of the
     display and speckle (floor, span, power, looks, point-spread widths) are fitted to the real
-    empty-plate frames of the training sectors: plate median 130, std 27, skew -0.1; tank floor
-    median 64, std 22; 65% of horizontally adjacent pixels equal; range autocorrelation 0.38 at one
-    pixel (sim: 130 / 28 / -0.03, 63 / 22; 64%; 0.41)."""
-    display_range_db: float = 26.8
+    empty-plate frames of the training sectors, rendered at 2.4 m and 40 deg with the default
+    appearance (tests/test_sonar_texture.py measures them): plate level median / std / skew
+    130 / 27 / -0.08 real, 129 / 29 / 0.0 sim; tank floor 64 / 22 / 0.23 real, 63 / 21 / 0.04 sim;
+    intensity autocorrelation across pixels 0.71 0.43 0.17 0.12 0.09 real, 0.73 0.46 0.21 0.15 0.09
+    sim; along range 0.38 0.09 real, 0.37 0.04 sim."""
+    display_range_db: float = 24.8
     """Span in dB from black to white in the 8-bit image."""
     display_power: float = 0.2
     """Display law between floor and floor + span: 0 is logarithmic (level linear in dB); p > 0

@@ -4,11 +4,11 @@ The fan image is a top-down view of the sonar's field of view with square pixels
 sits below the bottom edge at the horizontal centre, range grows upwards, starboard is to the
 right. Pixels outside the fan are 0 (and label 0).
 
-With `SonarConfig.beam_blocks` (the default) each pixel shows its nearest polar cell: each beam is a
-block of constant value across its azimuth width and each range sample a row, as in ARIS images
-(real crops: 65% of horizontally adjacent pixels are exactly equal, beams about 2.75 px wide, but
-only 4% of vertically adjacent ones, so range samples are no coarser than pixels). Otherwise the
-remap is bilinear.
+With `SonarConfig.beam_blocks` (the default) each beam is drawn as a block across its azimuth width,
+as in ARIS images (real crops: 65% of horizontally adjacent pixels are exactly equal, beams about
+2.75 px wide): the map's beam coordinate is rounded to the nearest beam, so the bilinear remap
+blends along range only (a pixel never skips a range sample, as nearest sampling would where
+pixels are coarser than range bins). Otherwise the remap is bilinear in both.
 
 Images go through one bilinear `cv2.remap` with float maps (CV_32FC1): with OpenCV 5's SIMD remap
 these are faster than the fixed-point CV_16SC2 maps for 8-bit images (about 190 vs 250 us for the
@@ -52,7 +52,10 @@ class FanConverter:
             & (np.abs(azimuth_deg) <= 0.5 * config.azimuth_fov_deg)
         )
         # Clamp inside the fan so edge pixels interpolate from the edge cells, not from black.
-        map_x = np.where(inside, np.clip(beam_coord, 0, config.num_beams - 1), _OUTSIDE).astype(np.float32)
+        beam_coord = np.clip(beam_coord, 0, config.num_beams - 1)
+        if config.beam_blocks:
+            beam_coord = np.rint(beam_coord)  # each beam a block: its own column, never a blend
+        map_x = np.where(inside, beam_coord, _OUTSIDE).astype(np.float32)
         map_y = np.where(inside, np.clip(bin_coord, 0, config.num_range_bins - 1), _OUTSIDE).astype(np.float32)
         self._linear_maps = (map_x, map_y)
         self._nearest_maps = cv2.convertMaps(map_x, map_y, cv2.CV_16SC2, nninterpolation=True)
@@ -72,11 +75,8 @@ class FanConverter:
         return col, row
 
     def image(self, polar: np.ndarray) -> np.ndarray:
-        """Fan of a polar image (uint8 or float32): nearest cell with `SonarConfig.beam_blocks`
-        (each beam a block, each range sample a row, as ARIS draws them), else bilinear."""
-        if self.config.beam_blocks:
-            return cv2.remap(polar, *self._nearest_maps, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
-                             borderValue=0)
+        """Fan of a polar image (uint8 or float32): bilinear, or with `SonarConfig.beam_blocks` the
+        nearest beam across azimuth and linear along range."""
         return cv2.remap(polar, *self._linear_maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
     def labels(self, polar_labels: np.ndarray) -> np.ndarray:

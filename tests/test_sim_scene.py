@@ -16,6 +16,7 @@ from agents.commands import render as render_command
 from sim.catalogue import CATALOGUE, DEBRIS_NAMES, SIDEWAYS, STANDING
 from sim.physics import SCENE_PATH, SONAR_GEOM_GROUP
 from models.protocol import NUM_VIEWPOINTS, viewpoint_angle_deg
+from sim.appearance import SimAppearance
 from sim.scene import SceneLabel, SonarScene
 from sonar_render import ARIS_EXPLORER_3000
 
@@ -25,6 +26,9 @@ DATASET_NAMES = (
     "valve wrench"
 ).split()
 MEAN_CONFIG = dataclasses.replace(ARIS_EXPLORER_3000, speckle_enabled=False)
+FIRST_HITS = SimAppearance(transmission_gain=0.0, plate_bounce=0.0, seafloor_bounce=0.0, seafloor_reflectivity=0.2)
+"""Only the first surface returns: no shells, no double bounce (the geometry of the first hits), on a
+sandy seafloor well above the noise floor."""
 
 
 @pytest.fixture(scope="module")
@@ -36,6 +40,12 @@ def scene() -> SonarScene:
 def mean_scene() -> SonarScene:
     """The same scene with speckle off: the expected image, for comparisons without noise."""
     return SonarScene(MEAN_CONFIG)
+
+
+@pytest.fixture(scope="module")
+def first_hit_scene() -> SonarScene:
+    """Speckle off and only first hits returning."""
+    return SonarScene(MEAN_CONFIG, appearance=FIRST_HITS)
 
 
 def test_catalogue_covers_the_dataset_and_matches_the_mjcf():
@@ -83,21 +93,21 @@ def test_every_object_is_visible_from_every_viewpoint(mean_scene):
                 assert frame.target_box is not None
 
 
-def test_box_face_highlight_lands_in_its_range_bin(mean_scene):
-    # metal-box from viewpoint 0 with yaw 0: its +x face (the lid rim, 0.102 m out) faces the sonar.
-    frame = mean_scene.render("metal-box", 0.0, 3.0, 0.0, np.random.default_rng(0))
-    physics = mean_scene.target_model("metal-box", False).physics
-    sonar = physics.sonar_position
-    face_height_m = 0.074  # the lid rim's centre height
-    face_range = math.hypot(sonar[0] - 0.102, sonar[2] - face_height_m)
+def test_box_face_highlight_lands_in_its_range_bin():
+    # metal-box from viewpoint 0 with yaw 0, the sonar looking 5 deg down: its +x face (0.1 m out,
+    # 8 cm tall, so within one range bin) meets the beam nearly square-on and glints.
+    scene = SonarScene(MEAN_CONFIG, appearance=FIRST_HITS, sonar_tilt_deg=5.0)
+    frame = scene.render("metal-box", 0.0, 3.0, 0.0, np.random.default_rng(0))
+    sonar = scene.target_model("metal-box", False).physics.sonar_position
+    face_range = math.hypot(sonar[0] - 0.101, sonar[2] - 0.04)
     centre_beam = MEAN_CONFIG.num_beams // 2
     column = np.where(frame.labels[:, centre_beam] == SceneLabel.TARGET, frame.polar[:, centre_beam], 0)
     expected_bin = int((face_range - MEAN_CONFIG.range_min_m) / MEAN_CONFIG.range_bin_m)
     assert abs(int(np.argmax(column)) - expected_bin) <= 1
 
 
-def test_object_casts_an_acoustic_shadow(mean_scene):
-    frame = mean_scene.render("plastic-bidon", 0.0, 3.0, 0.0, np.random.default_rng(0), pose=SIDEWAYS)
+def test_object_casts_an_acoustic_shadow(first_hit_scene):
+    frame = first_hit_scene.render("plastic-bidon", 0.0, 3.0, 0.0, np.random.default_rng(0), pose=SIDEWAYS)
     box = frame.target_box
     config = MEAN_CONFIG
     far_bin = int((frame.meta["target_range_m"][1] - config.range_min_m) / config.range_bin_m)
@@ -133,12 +143,13 @@ def test_layout_sampling_is_seeded(scene):
     assert 0 <= first.yaw_deg < 360 and abs(first.altitude_change_m) <= scene.altitude_jitter_m
 
 
-def test_object_on_the_platform_sits_on_its_disc(mean_scene):
+def test_object_on_the_platform_sits_on_its_plate(mean_scene):
     frame = mean_scene.render("can", 0.0, 3.0, 0.0, np.random.default_rng(0), on_platform=True)
     assert (frame.labels == SceneLabel.PLATFORM).sum() > 20
     assert (frame.labels == SceneLabel.TARGET).sum() >= 5
     physics = mean_scene.target_model("can", True).physics
-    assert physics.debris_position("can")[2] == pytest.approx(physics.debris_height_m("rotating-platform", STANDING))
+    assert physics.platform_top_m == pytest.approx(mean_scene.appearance.plate_top_m)
+    assert physics.debris_position("can")[2] == pytest.approx(physics.platform_top_m)
 
 
 def test_render_command_writes_its_files(tmp_path: Path):

@@ -1,4 +1,11 @@
-"""Physical truths of the sonar image formation, on analytic ray hits (no MuJoCo here)."""
+"""Physical truths of the sonar image formation, on analytic ray hits (no MuJoCo here).
+
+The ARIS preset forms images with the coherent speckle model (complex amplitudes, the beam and
+pulse point-spread function, glints with a steady part, averaged looks). Tests of properties of
+the echo accumulation itself (exact zeros, energy per beam, footprints) use `PLAIN`, the same sonar
+with the point-spread function, side lobes and pedestal off, so each cell shows its own echo; tests
+of the incoherent Gamma speckle use `INCOHERENT`.
+"""
 
 from __future__ import annotations
 
@@ -14,6 +21,7 @@ from sonar_render import (
     ARIS_EXPLORER_3000,
     NO_ECHO_LABEL,
     PRESETS,
+    EchoPaths,
     RayHits,
     SonarConfig,
     fan_converter,
@@ -24,6 +32,11 @@ from sonar_render import (
 SURFACE_LABEL = 1
 REFLECTIVITY = np.array([0.5])
 LABELS = np.array([SURFACE_LABEL], dtype=np.uint8)
+PLAIN = dataclasses.replace(ARIS_EXPLORER_3000, psf_range_bins=0.0, psf_beams=0.0, sidelobe_level_db=None,
+                            sidelobe_floor_db=None, speckle_looks=1.0)
+"""Coherent model with no point-spread function: each cell shows its own echo."""
+INCOHERENT = dataclasses.replace(PLAIN, speckle_model="incoherent")
+"""The incoherent model: mean intensity times an independent Gamma(looks) draw per cell."""
 
 
 def wall_hits(config: SonarConfig, distance_m: float) -> RayHits:
@@ -111,7 +124,7 @@ def test_nothing_in_range_gives_only_noise():
 
 @pytest.mark.parametrize("looks", [1.0, 4.0])
 def test_seafloor_speckle_matches_the_configured_distribution(looks):
-    config = dataclasses.replace(ARIS_EXPLORER_3000, speckle_looks=looks)
+    config = dataclasses.replace(INCOHERENT, speckle_looks=looks)
     hits = seafloor_hits(config, altitude_m=1.2, tilt_deg=20.0)
     mean = form_polar_image(dataclasses.replace(config, speckle_enabled=False), hits, REFLECTIVITY, LABELS,
                             np.random.default_rng(0)).intensity
@@ -149,7 +162,7 @@ def test_same_seed_same_image_other_seed_other_image():
 
 
 def test_sidelobes_leak_a_highlight_into_neighbouring_beams():
-    base = dataclasses.replace(ARIS_EXPLORER_3000, speckle_enabled=False, noise_intensity=0.0)
+    base = dataclasses.replace(INCOHERENT, speckle_enabled=False, noise_intensity=0.0)
     hits = wall_hits(base, 3.0)
     narrow = dataclasses.replace(hits, geom_id=np.where(base.ray_beam_index == 64, 0, -1).astype(np.int32))
     plain = form_polar_image(base, narrow, REFLECTIVITY, LABELS, np.random.default_rng(0)).intensity
@@ -176,8 +189,8 @@ def test_fan_keeps_a_point_target_at_its_range_and_bearing(preset, bin_index, be
     polar[bin_index, beam] = 1.0
     converter = fan_converter(config)
     fan = converter.image(polar)
-    row, col = np.unravel_index(np.argmax(fan), fan.shape)
-    range_m, azimuth_deg = converter.pixel_to_range_azimuth(col, row)
+    rows, cols = np.nonzero(fan == fan.max())  # a beam block (or a bilinear peak): its centre
+    range_m, azimuth_deg = converter.pixel_to_range_azimuth(cols.mean(), rows.mean())
     assert abs(range_m - config.range_bin_centres_m[bin_index]) <= max(config.range_bin_m, converter.metres_per_px)
     pixel_deg = math.degrees(converter.metres_per_px / range_m)
     assert abs(azimuth_deg - config.beam_angles_deg[beam]) <= max(config.beam_spacing_deg, pixel_deg)
@@ -198,10 +211,12 @@ def test_sonar_render_never_imports_mujoco_or_torch():
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 
 
-@pytest.mark.parametrize("looks", [1.0, 4.0])
-def test_speckle_is_independent_across_cells_and_frames(looks):
+@pytest.mark.parametrize(("model", "looks"), [("incoherent", 1.0), ("incoherent", 4.0), ("coherent", 1.0),
+                                            ("coherent", 4.0)])
+def test_speckle_is_independent_across_cells_and_frames(model, looks):
     # Nothing in range: the mean image is the flat noise floor, so intensity / mean is the speckle.
-    config = dataclasses.replace(ARIS_EXPLORER_3000, speckle_looks=looks)
+    # Without a point-spread function both models draw every cell afresh.
+    config = dataclasses.replace(PLAIN, speckle_model=model, speckle_looks=looks)
     rng = np.random.default_rng(3)
     frames = [form_polar_image(config, no_hits(config), REFLECTIVITY, LABELS, rng).intensity / config.noise_intensity
               for _ in range(3)]
@@ -219,7 +234,7 @@ def test_speckle_is_independent_across_cells_and_frames(looks):
 
 
 def test_cells_the_echo_does_not_reach_are_exactly_zero():
-    config = dataclasses.replace(ARIS_EXPLORER_3000, speckle_enabled=False, noise_intensity=0.0)
+    config = dataclasses.replace(PLAIN, speckle_enabled=False, noise_intensity=0.0)
     hits = seafloor_hits(config, 1.2, 20.0)
     hits = dataclasses.replace(hits, geom_id=np.where(config.ray_beam_index % 2 == 0, hits.geom_id, -1).astype(np.int32))
     image = form_polar_image(config, hits, REFLECTIVITY, LABELS, np.random.default_rng(0))
@@ -235,7 +250,7 @@ def test_cells_the_echo_does_not_reach_are_exactly_zero():
 def test_echo_energy_is_conserved_per_beam():
     # A wall at 3 m: every ray lands in the window, each beam's summed intensity is the sum of its
     # rays' energies (the footprint only spreads it over range bins).
-    config = dataclasses.replace(ARIS_EXPLORER_3000, speckle_enabled=False, noise_intensity=0.0)
+    config = dataclasses.replace(PLAIN, speckle_enabled=False, noise_intensity=0.0)
     hits = wall_hits(config, 3.0)
     image = form_polar_image(config, hits, REFLECTIVITY, LABELS, np.random.default_rng(0))
     cos_incidence = -np.einsum("ij,ij->i", hits.normal, config.ray_directions)
@@ -248,7 +263,7 @@ def test_echo_energy_is_conserved_per_beam():
 
 
 def test_uint8_mapping_matches_the_decibel_formula():
-    config = ARIS_EXPLORER_3000
+    config = dataclasses.replace(ARIS_EXPLORER_3000, display_power=0.0)
     rng = np.random.default_rng(0)
     decibels = rng.uniform(config.display_floor_db - 20, config.display_floor_db + config.display_range_db + 20, 100_000)
     intensity = (10.0 ** (decibels / 10.0)).astype(np.float32).reshape(250, 400)
@@ -261,3 +276,175 @@ def test_uint8_mapping_matches_the_decibel_formula():
     assert np.all(np.abs(mapped - expected) <= 1) and off.mean() < 1e-3
     assert np.all(np.abs(levels[off] - np.round(levels[off])) < 1e-3)
     assert np.all(intensity_to_uint8(config, np.array([0.0, -1.0, np.nan], dtype=np.float32)) == 0)
+
+
+# ----- the coherent model: point-spread function, glints, secondary paths, display -------------
+
+
+def _kernel_correlation(kernel: np.ndarray, lag: int) -> float:
+    """Intensity correlation at `lag` of a unit circular Gaussian field convolved with `kernel`: |rho|^2."""
+    k = np.asarray(kernel, dtype=np.float64).ravel()
+    rho = np.sum(k[: k.size - lag] * k[lag:]) / np.sum(k * k) if lag < k.size else 0.0
+    return float(rho**2)
+
+
+@pytest.mark.parametrize(("psf_range_bins", "psf_beams"), [(0.55, 0.6), (1.2, 0.0), (0.0, 1.0)])
+def test_speckle_correlation_length_follows_the_point_spread_function(psf_range_bins, psf_beams):
+    # Noise only (a flat mean), so the speckle's correlation is the point-spread function's alone.
+    from sonar_render.formation import _gaussian_amplitude_kernel, _psf_beam_kernel
+
+    config = dataclasses.replace(PLAIN, psf_range_bins=psf_range_bins, psf_beams=psf_beams, speckle_looks=2.0)
+    rng = np.random.default_rng(5)
+    speckle = np.stack([form_polar_image(config, no_hits(config), REFLECTIVITY, LABELS, rng).intensity
+                        for _ in range(4)]).astype(np.float64) / config.noise_intensity
+    assert abs(speckle.mean() - 1.0) < 0.03
+    assert abs(speckle.var() - 0.5) < 0.05  # two looks: the point-spread function keeps the marginal
+    flat = speckle - speckle.mean()
+    range_kernel = _gaussian_amplitude_kernel(psf_range_bins)
+    beam_kernel = _psf_beam_kernel(config)
+    for lag in (1, 2):
+        along_range = np.mean(flat[:, lag:] * flat[:, :-lag]) / flat.var()
+        across_beams = np.mean(flat[:, :, lag:] * flat[:, :, :-lag]) / flat.var()
+        assert along_range == pytest.approx(_kernel_correlation(range_kernel, lag), abs=0.03)
+        assert across_beams == pytest.approx(_kernel_correlation(beam_kernel, lag), abs=0.03)
+    if psf_range_bins >= 1.0:
+        assert np.mean(flat[:, 1:] * flat[:, :-1]) / flat.var() > 0.5  # a wide pulse: correlated
+
+
+def _point_echo(config: SonarConfig, beam: int = 64) -> RayHits:
+    """A wall at 3 m seen by one beam only: a point echo."""
+    hits = wall_hits(config, 3.0)
+    return dataclasses.replace(hits, geom_id=np.where(config.ray_beam_index == beam, 0, -1).astype(np.int32))
+
+
+def test_point_spread_function_has_its_side_lobes_and_pedestal():
+    config = dataclasses.replace(ARIS_EXPLORER_3000, speckle_enabled=False, noise_intensity=0.0,
+                                 sidelobe_floor_db=None)
+    image = form_polar_image(config, _point_echo(config), REFLECTIVITY, LABELS, np.random.default_rng(0)).intensity
+    row = int(np.argmax(image[:, 64]))
+    # The first side lobe sits two beams out at sidelobe_level_db below the main lobe's peak.
+    assert 10 * math.log10(image[row, 66] / image[row, 64]) == pytest.approx(config.sidelobe_level_db, abs=0.3)
+    assert image[row, 64 + config.sidelobe_extent_beams + 3] == 0.0  # nothing beyond the side lobes
+    # Energy-conserving: the blur moves energy, it does not make any.
+    plain = form_polar_image(dataclasses.replace(PLAIN, speckle_enabled=False, noise_intensity=0.0),
+                             _point_echo(config), REFLECTIVITY, LABELS, np.random.default_rng(0)).intensity
+    assert image.sum(dtype=np.float64) == pytest.approx(plain.sum(dtype=np.float64), rel=1e-4)
+    # The far side-lobe pedestal: every beam of the row gets that share of the row's echo.
+    pedestal = dataclasses.replace(PLAIN, speckle_enabled=False, noise_intensity=0.0, sidelobe_floor_db=-30.0)
+    lifted = form_polar_image(pedestal, _point_echo(config), REFLECTIVITY, LABELS, np.random.default_rng(0)).intensity
+    rows = plain[:, 64] > 0
+    assert np.allclose(lifted[rows, 10], 1e-3 * plain[rows].sum(axis=1), rtol=1e-3)
+
+
+@pytest.mark.parametrize("steady_fraction", [0.0, 1.0])
+def test_glints_are_rician_with_their_steady_part(steady_fraction):
+    # A wall square-on: its specular lobe (share 0.9 of the echo) is a glint. Rician intensity
+    # I = |s + n|^2 has mean S + D and variance D^2 + 2 S D; with no steady part it is Rayleigh.
+    config = dataclasses.replace(PLAIN, noise_intensity=0.0, glint_steady_fraction=steady_fraction)
+    hits = wall_hits(config, 3.0)
+    specular = np.array([0.9])
+    mean = form_polar_image(dataclasses.replace(config, speckle_enabled=False), hits, REFLECTIVITY, LABELS,
+                            np.random.default_rng(0), geom_specular=specular).intensity
+    rng = np.random.default_rng(1)
+    samples = np.stack([form_polar_image(config, hits, REFLECTIVITY, LABELS, rng, geom_specular=specular).intensity
+                        for _ in range(200)])
+    beams = np.arange(40, 88)
+    rows = np.argmax(mean[:, beams], axis=0)  # each beam's highlight (the wall is flat, not a sphere)
+    ratio = (samples[:, rows, beams] / mean[rows, beams]).astype(np.float64).ravel()
+    steady = steady_fraction * 0.9  # share of the cell's echo that is steady
+    diffuse = 1.0 - steady
+    assert ratio.mean() == pytest.approx(1.0, abs=0.05)
+    # 9600 samples: the sample variance's standard error is under 0.03 for Rayleigh, 0.01 for the glint.
+    assert ratio.var() == pytest.approx(diffuse**2 + 2 * steady * diffuse, abs=0.1)
+
+
+def test_a_transmitted_echo_is_weaker_by_its_path_gain():
+    # The same wall once as first hits and once as a secondary path of gain t^2 = 0.25.
+    config = dataclasses.replace(PLAIN, speckle_enabled=False, noise_intensity=0.0)
+    hits = wall_hits(config, 3.0)
+    direct = form_polar_image(config, hits, REFLECTIVITY, LABELS, np.random.default_rng(0)).intensity
+    rays = np.arange(config.num_rays)
+    back = EchoPaths(rays, hits.distance_m + 0.2, hits.normal, hits.geom_id, np.full(config.num_rays, 0.25))
+    both = form_polar_image(config, hits, REFLECTIVITY, LABELS, np.random.default_rng(0), (back,)).intensity
+    behind = both - direct
+    offset = int(round(0.2 / config.range_bin_m))
+    # The back wall's echo lands 0.2 m further and carries a quarter of the front wall's energy.
+    assert behind.sum(dtype=np.float64) == pytest.approx(0.25 * direct.sum(dtype=np.float64), rel=1e-4)
+    assert abs(int(np.argmax(behind[:, 64])) - int(np.argmax(direct[:, 64])) - offset) <= 1
+
+
+def test_a_bistatic_path_along_the_ray_is_the_monostatic_echo():
+    config = dataclasses.replace(PLAIN, speckle_enabled=False, noise_intensity=0.0)
+    hits = wall_hits(config, 3.0)
+    rays = np.arange(config.num_rays)
+    gain = np.ones(config.num_rays)
+    tilted = hits.normal + np.array([0.0, 0.3, 0.1])
+    tilted /= np.linalg.norm(tilted, axis=1, keepdims=True)
+    mono = EchoPaths(rays, hits.distance_m, tilted, hits.geom_id, gain)
+    bi = EchoPaths(rays, hits.distance_m, tilted, hits.geom_id, gain, incident=config.ray_directions,
+                   scattered=-config.ray_directions, beam=config.ray_beam_index)
+    nothing = no_hits(config)
+    first = form_polar_image(config, nothing, REFLECTIVITY, LABELS, np.random.default_rng(0), (mono,)).intensity
+    second = form_polar_image(config, nothing, REFLECTIVITY, LABELS, np.random.default_rng(0), (bi,)).intensity
+    assert first.sum() > 0 and np.allclose(first, second, rtol=1e-5, atol=0)
+
+
+def test_a_volume_echo_spreads_over_its_extent():
+    config = dataclasses.replace(PLAIN, speckle_enabled=False, noise_intensity=0.0)
+    ray = np.array([config.num_rays // 2])
+    extent = 0.1
+    path = EchoPaths(ray, np.array([3.0]), np.array([[-1.0, 0.0, 0.0]]), np.zeros(1, dtype=np.int32), np.ones(1),
+                     extent_m=np.array([extent]))
+    image = form_polar_image(config, no_hits(config), REFLECTIVITY, LABELS, np.random.default_rng(0), (path,))
+    column = image.intensity[:, config.ray_beam_index[ray[0]]]
+    lit = np.flatnonzero(column > 0)
+    assert lit.size == math.ceil(extent / config.range_bin_m) and np.all(np.diff(lit) == 1)
+    assert np.allclose(column[lit], column[lit[0]])
+
+
+def test_echo_paths_validate_their_shapes():
+    with pytest.raises(ValueError, match="normal"):
+        EchoPaths(np.zeros(2, int), np.ones(2), np.zeros((3, 3)), np.zeros(2, int), np.ones(2))
+    with pytest.raises(ValueError, match="together"):
+        EchoPaths(np.zeros(1, int), np.ones(1), np.zeros((1, 3)), np.zeros(1, int), np.ones(1),
+                  incident=np.zeros((1, 3)))
+    with pytest.raises(ValueError, match="path_gain"):
+        EchoPaths(np.zeros(1, int), np.ones(1), np.zeros((1, 3)), np.zeros(1, int), -np.ones(1))
+
+
+def test_beam_blocks_draw_each_beam_as_one_column_of_the_polar_image():
+    config = dataclasses.replace(ARIS_EXPLORER_3000, fan_width_px=512)
+    polar = np.random.default_rng(0).integers(1, 255, (config.num_range_bins, config.num_beams), dtype=np.uint8)
+    # Constant along range: then a blocky fan pixel is exactly its beam's value.
+    polar = np.repeat(polar[:1], config.num_range_bins, axis=0)
+    converter = fan_converter(config)
+    fan = converter.image(polar)
+    rows, cols = np.nonzero(converter.inside)
+    _, azimuth = converter.pixel_to_range_azimuth(cols, rows)
+    beam = np.clip(np.rint((azimuth - config.beam_angles_deg[0]) / config.beam_spacing_deg), 0, config.num_beams - 1)
+    assert np.mean(fan[rows, cols] == polar[0, beam.astype(int)]) > 0.99
+    smooth = fan_converter(dataclasses.replace(config, beam_blocks=False)).image(polar)
+    assert np.mean(smooth[rows, cols] == polar[0, beam.astype(int)]) < 0.6  # bilinear blends beams
+
+
+def test_power_display_law_matches_its_formula():
+    config = dataclasses.replace(ARIS_EXPLORER_3000, display_power=0.5)
+    floor = 10 ** (config.display_floor_db / 10)
+    white = 10 ** ((config.display_floor_db + config.display_range_db) / 10)
+    intensity = np.geomspace(floor / 10, white * 10, 2001).astype(np.float32)
+    expected = np.clip(np.floor(255 * (intensity.astype(np.float64) ** 0.5 - floor**0.5) / (white**0.5 - floor**0.5)),
+                       0, 255)
+    mapped = intensity_to_uint8(config, intensity).astype(int)
+    assert np.all(np.abs(mapped - expected) <= 1) and np.mean(mapped != expected) < 0.01
+    assert mapped[0] == 0 and mapped[-1] == 255 and np.all(np.diff(mapped) >= 0)
+    # Linear in amplitude: half the span in amplitude is half the levels.
+    half = ((floor**0.5 + white**0.5) / 2) ** 2
+    assert abs(int(intensity_to_uint8(config, np.array([half], dtype=np.float32))[0]) - 127) <= 1
+
+
+@pytest.mark.parametrize(("field", "value"), [("speckle_model", "gamma"), ("psf_beams", -1.0),
+                                              ("display_power", 3.0), ("glint_steady_fraction", 1.5),
+                                              ("speckle_looks", 1.5), ("sidelobe_floor_db", 1.0)])
+def test_invalid_coherent_settings_name_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        dataclasses.replace(ARIS_EXPLORER_3000, **{field: value})
