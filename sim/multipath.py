@@ -111,10 +111,21 @@ def bounce_paths(
         return None
     distance = hits.distance_m
     origin = caster.origin.copy()
-    # Cheap preselection on range alone (a ball around the target), then the horizontal distance.
-    centre_range = float(np.linalg.norm(np.asarray(target_centre) - origin))
-    on_support = (hits.geom_id == support_geom_id) & (np.abs(distance - centre_range) <= radius_m)
-    rays = np.flatnonzero(on_support)
+    # Cheap preselection: the beams that can see the disc around the target (rays are beam-major,
+    # so a beam interval is one slice), a band of range around it, then the horizontal distance.
+    offset = np.asarray(target_centre) - origin
+    centre_range = float(np.linalg.norm(offset))
+    local = offset @ rotation
+    bearing = math.degrees(math.atan2(-local[1], local[0]))
+    half_width = math.degrees(math.asin(min(1.0, radius_m / max(math.hypot(local[0], local[1]), 1e-9))))
+    first_beam = int(np.clip(np.floor((bearing - half_width + 0.5 * config.azimuth_fov_deg) / config.beam_spacing_deg),
+                             0, config.num_beams))
+    stop_beam = int(np.clip(np.ceil((bearing + half_width + 0.5 * config.azimuth_fov_deg) / config.beam_spacing_deg) + 1,
+                            0, config.num_beams))
+    per_beam = config.rays_per_beam * config.elevation_rays
+    window = slice(first_beam * per_beam, stop_beam * per_beam)
+    on_support = (hits.geom_id[window] == support_geom_id) & (np.abs(distance[window] - centre_range) <= radius_m)
+    rays = np.flatnonzero(on_support) + first_beam * per_beam
     if rays.size == 0:
         return None
     directions = caster.world_directions[rays]

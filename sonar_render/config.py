@@ -68,13 +68,14 @@ class SonarConfig:
     """Time-varied gain on intensity grows as range ** exponent (2 is the '20 log r' law)."""
     tvg_absorption_db_per_m: float = 0.9
     """Absorption the time-varied gain compensates (one-way, applied two-way)."""
-    sidelobe_level_db: float | None = -22.0
-    """First azimuth side lobe relative to the main lobe (intensity, dB, < 0), falling as 1/k^2 over
-    `sidelobe_extent_beams`; None turns the near side lobes off. In the coherent speckle model the
-    side lobes are part of the amplitude point-spread function (so they carry speckle); in the
-    incoherent one an intensity blur."""
-    sidelobe_extent_beams: int = 4
-    """How many neighbouring beams on each side receive side-lobe leakage (falling as 1/k^2)."""
+    sidelobe_level_db: float | None = -18.0
+    """Azimuth side lobes (intensity re the echo, dB, < 0); None turns them off. Coherent model: the
+    side lobe k beams out (k = 2 .. extent + 1) leaks level * 2 / k of each cell's echo, the main
+    lobe keeping the rest: ARIS's lens array has high, slowly falling side lobes (real frames: a
+    saturated glint lifts its row by 14 levels 5 to 7 beams out, 6 levels 11 beams out). Incoherent
+    model: an intensity blur, level / k^2 at k = 1 .. extent beams."""
+    sidelobe_extent_beams: int = 12
+    """How many beams on each side receive side-lobe leakage."""
     sidelobe_floor_db: float | None = -34.0
     """Far side-lobe pedestal (coherent model): every beam also receives this share (intensity, dB)
     of the summed echo of its range row over all beams, so a strong glint draws a faint line across
@@ -86,20 +87,20 @@ class SonarConfig:
     steady part (glints), convolved with the beam and pulse point-spread function, then detected
     (|.|^2): speckle correlated across beams and range like the real sonar's, Rician where glints
     dominate. ``incoherent``: the mean intensity times an independent Gamma(looks) draw per cell."""
-    psf_range_bins: float = 0.55
+    psf_range_bins: float = 0.3
     """Coherent model: standard deviation of the Gaussian pulse response along range (complex
     amplitude, in range bins); 0 leaves range samples uncorrelated."""
     psf_beams: float = 0.6
     """Coherent model: standard deviation of the Gaussian main lobe across beams (complex amplitude,
     in beams); 0 leaves beams uncorrelated (side lobes aside)."""
-    detection_range_bins: float = 0.0
+    detection_range_bins: float = 0.6
     """Coherent model: standard deviation (range bins) of a Gaussian smoothing of the detected
     intensity along range (the receiver's video bandwidth, the averaging of raw samples into range
     bins); it lowers the speckle contrast like averaging looks. 0 turns it off."""
     glint_steady_fraction: float = 1.0
     """Coherent model: share of the specular-lobe echo that is a steady (deterministic-amplitude)
     component, giving Rician statistics on glints; the rest is diffuse (Rayleigh)."""
-    speckle_looks: float = 3.0
+    speckle_looks: float = 2.0
     """Incoherent model: intensity per cell is mean * Gamma(looks, 1/looks); 1 gives Rayleigh amplitude.
     Coherent model: a whole number of independent looks (coherent fields with fresh phases, e.g. the
     raw range samples averaged into one range bin) whose detected intensities are averaged."""
@@ -114,9 +115,9 @@ class SonarConfig:
     display and speckle (floor, span, power, looks, point-spread widths) are fitted to the real
     empty-plate frames of the training sectors, rendered at 2.4 m and 40 deg with the default
     appearance (tests/test_sonar_texture.py measures them): plate level median / std / skew
-    130 / 27 / -0.08 real, 129 / 29 / 0.0 sim; tank floor 64 / 22 / 0.23 real, 63 / 21 / 0.04 sim;
-    intensity autocorrelation across pixels 0.71 0.43 0.17 0.12 0.09 real, 0.73 0.46 0.21 0.15 0.09
-    sim; along range 0.38 0.09 real, 0.37 0.04 sim."""
+    130 / 27 / -0.08 real, 128 / 30 / 0.07 sim; tank floor 64 / 22 / 0.23 real, 62 / 22 / 0.1 sim;
+    intensity autocorrelation across pixels 0.71 0.43 0.17 0.12 0.09 real, 0.73 0.45 0.20 0.13 0.07
+    sim; along range 0.38 0.09 real, 0.35 0.04 sim."""
     display_range_db: float = 24.8
     """Span in dB from black to white in the 8-bit image."""
     display_power: float = 0.2

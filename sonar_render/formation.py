@@ -140,6 +140,10 @@ class _RayTables:
     """(1, 2 extent + 1) float32 row kernel along the beam axis, or None (incoherent model)."""
     psf_beam_kernel: np.ndarray
     """(1, k) float32 amplitude point-spread function across beams (coherent model), sum of squares 1."""
+    coherent_sidelobes: np.ndarray | None
+    """(1, k) float32 intensity side-lobe leakage across beams (coherent model; centre 0), or None."""
+    main_lobe_share: float
+    """Share of a cell's echo left in the main lobe (1 minus the side lobes' total)."""
     psf_range_kernel: np.ndarray
     """(k, 1) float32 amplitude point-spread function along range (coherent model), sum of squares 1."""
     detection_kernel: np.ndarray | None
@@ -155,6 +159,7 @@ def _ray_tables(config: SonarConfig) -> _RayTables:
 
     incoherent = config.speckle_model == "incoherent"
     kernel = None if config.sidelobe_level_db is None or not incoherent else _sidelobe_kernel(config).reshape(1, -1)
+    sidelobes = None if incoherent else _coherent_sidelobe_kernel(config)
     tables = _RayTables(
         minus_direction=vectors(config.ray_directions, -1.0),
         elevation_tangent=vectors(config.ray_elevation_tangents, math.radians(config.elevation_spacing_deg) * per_bin),
@@ -164,6 +169,8 @@ def _ray_tables(config: SonarConfig) -> _RayTables:
         gain=config.range_gain.astype(np.float32),
         sidelobe_kernel=kernel,
         psf_beam_kernel=_psf_beam_kernel(config).reshape(1, -1),
+        coherent_sidelobes=None if sidelobes is None else sidelobes.reshape(1, -1),
+        main_lobe_share=1.0 if sidelobes is None else float(1.0 - sidelobes.sum()),
         psf_range_kernel=_gaussian_amplitude_kernel(config.psf_range_bins).reshape(-1, 1),
         detection_kernel=None if config.detection_range_bins <= 0
         else (_gaussian_amplitude_kernel(config.detection_range_bins) ** 2).reshape(-1, 1),
@@ -595,34 +602,38 @@ def _gaussian_amplitude_kernel(sigma: float) -> np.ndarray:
 
 
 def _psf_beam_kernel(config: SonarConfig) -> np.ndarray:
-    """Amplitude point-spread function across beams: the Gaussian main lobe, then side lobes.
+    """Amplitude point-spread function across beams: the Gaussian main lobe (sum of squares 1)."""
+    return _gaussian_amplitude_kernel(config.psf_beams)
 
-    Side lobe k (k = 1 .. sidelobe_extent_beams) sits k + 1 beams from the centre, beyond the main
-    lobe, at intensity level / k^2 relative to the main lobe's peak. The kernel is normalised to a
-    sum of squares of 1, so the point-spread function conserves echo energy.
-    """
-    main = _gaussian_amplitude_kernel(config.psf_beams).astype(np.float64)
-    main /= main.max()
+
+def _coherent_sidelobe_kernel(config: SonarConfig) -> np.ndarray | None:
+    """Intensity leakage across beams in the coherent model: 0 at the centre and the next beam (the
+    main lobe), level * 2 / k at k = 2 .. sidelobe_extent_beams + 1 beams (a lens array's slowly
+    falling side lobes); None when side lobes are off."""
     if config.sidelobe_level_db is None:
-        kernel = main
-    else:
-        level = 10.0 ** (config.sidelobe_level_db / 10.0)
-        half = max(main.size // 2, config.sidelobe_extent_beams + 1)
-        kernel = np.zeros(2 * half + 1)
-        kernel[half - main.size // 2 : half + main.size // 2 + 1] = main
-        for k in range(1, config.sidelobe_extent_beams + 1):
-            amplitude = math.sqrt(level) / k
-            for offset in (-(k + 1), k + 1):
-                kernel[half + offset] = max(kernel[half + offset], amplitude)
-    return (kernel / np.sqrt(np.sum(kernel**2))).astype(np.float32)
+        return None
+    level = 10.0 ** (config.sidelobe_level_db / 10.0)
+    reach = config.sidelobe_extent_beams + 1
+    offsets = np.abs(np.arange(-reach, reach + 1, dtype=np.float64))
+    kernel = np.where(offsets >= 2, level * 2.0 / np.maximum(offsets, 1.0), 0.0)
+    return kernel.astype(np.float32)
 
 
-def _uniform_angle(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
-    """Independent phases uniform on [0, 2 pi) (24-bit grid, as `_log_uniform`), float32 of `shape`."""
+def _rayleigh_phasor_parts(rng: np.random.Generator, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """(ln U, phase) of independent uniforms on the 24-bit grid of `_log_uniform`, both float32 of
+    `shape`, from one 64-bit word per cell: sqrt(-ln U) exp(i phase) is a unit circular complex
+    Gaussian (Box-Muller)."""
     count = shape[0] * shape[1]
-    words = rng.bit_generator.random_raw((count + 1) // 2)
-    top_bits = np.right_shift(words.view(np.uint32)[:count], 32 - _UNIFORM_BITS).reshape(shape).view(np.int32)
-    return cv2.add(top_bits, 0.5, dtype=cv2.CV_32F) * np.float32(2.0 * math.pi / 2**_UNIFORM_BITS)
+    words = rng.bit_generator.random_raw(count)
+    # Each 32-bit half of a word, as signed integers shifted down to 24 bits, plus 2^23 + 1/2:
+    # k + 1/2 with k uniform in [0, 2^24), exact in float32 (as `_log_uniform`).
+    halves = np.right_shift(words.view(np.int32), 32 - _UNIFORM_BITS).reshape(shape[0], shape[1], 2)
+    grid = cv2.add(halves, (float(2 ** (_UNIFORM_BITS - 1)) + 0.5,) * 2, dtype=cv2.CV_32F)
+    log_u, phase = cv2.split(grid)
+    cv2.log(log_u, dst=log_u)
+    cv2.subtract(log_u, _UNIFORM_BITS * math.log(2.0), dst=log_u)
+    cv2.multiply(phase, 2.0 * math.pi / 2**_UNIFORM_BITS, dst=phase)
+    return log_u, phase
 
 
 def _coherent_image(
@@ -647,6 +658,13 @@ def _coherent_image(
     else:
         diffuse = cv2.subtract(echo, steady)
         np.maximum(diffuse, np.float32(0.0), out=diffuse)  # float32 rounding of a glint-only cell
+        if tables.coherent_sidelobes is not None:
+            # Side lobes: the main lobe keeps its share; the leakage is diffuse (it carries speckle).
+            share = np.float32(tables.main_lobe_share)
+            leaked = cv2.filter2D(echo, cv2.CV_32F, tables.coherent_sidelobes, borderType=cv2.BORDER_CONSTANT)
+            diffuse *= share
+            steady = steady * share
+            diffuse += leaked
         if config.sidelobe_floor_db is not None:
             row_sum = cv2.reduce(echo, 1, cv2.REDUCE_SUM)
             diffuse += row_sum * np.float32(10.0 ** (config.sidelobe_floor_db / 10.0))
@@ -662,19 +680,19 @@ def _coherent_image(
             mean = cv2.sepFilter2D(mean, cv2.CV_32F, _ONE, detection, borderType=_BORDER)
         return mean
     looks = int(config.speckle_looks)
-    glints = steady is not None and cv2.countNonZero(steady) > 0
-    glint_amplitude = cv2.sqrt(steady) if glints else None
+    # The steady (glint) part has a deterministic amplitude; only its phase relative to the diffuse
+    # part matters, and that part's phase is uniform and fresh every look, so the glint can be
+    # given phase 0: |s + n| is Rician whatever s's phase (and one facet's glint spread by the
+    # point-spread function is coherent with itself, as it should be).
+    glint_amplitude = cv2.sqrt(steady) if steady is not None and cv2.countNonZero(steady) > 0 else None
     intensity = None
     for _ in range(looks):
-        # Rayleigh amplitude sqrt(-ln U) with a uniform phase: a unit circular complex Gaussian.
-        magnitude = _log_uniform(rng, shape)
-        cv2.multiply(magnitude, diffuse, dst=magnitude, scale=-1.0)
+        log_u, phase = _rayleigh_phasor_parts(rng, shape)
+        magnitude = cv2.multiply(log_u, diffuse, dst=log_u, scale=-1.0)
         cv2.sqrt(magnitude, dst=magnitude)
-        real, imaginary = cv2.polarToCart(magnitude, _uniform_angle(rng, shape))
-        if glints:
-            glint_real, glint_imaginary = cv2.polarToCart(glint_amplitude, _uniform_angle(rng, shape))
-            cv2.add(real, glint_real, dst=real)
-            cv2.add(imaginary, glint_imaginary, dst=imaginary)
+        real, imaginary = cv2.polarToCart(magnitude, phase)
+        if glint_amplitude is not None:
+            cv2.add(real, glint_amplitude, dst=real)
         if blurs:
             real = cv2.sepFilter2D(real, cv2.CV_32F, beam_kernel, range_kernel, borderType=_BORDER)
             imaginary = cv2.sepFilter2D(imaginary, cv2.CV_32F, beam_kernel, range_kernel, borderType=_BORDER)

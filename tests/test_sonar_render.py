@@ -318,21 +318,29 @@ def _point_echo(config: SonarConfig, beam: int = 64) -> RayHits:
 
 
 def test_point_spread_function_has_its_side_lobes_and_pedestal():
-    config = dataclasses.replace(ARIS_EXPLORER_3000, speckle_enabled=False, noise_intensity=0.0,
-                                 sidelobe_floor_db=None)
+    # Side lobes alone (no main-lobe blur): k beams out (k >= 2) a point echo leaks level * 2 / k of
+    # itself, the main lobe keeps the rest, and nothing lands beyond the last side lobe.
+    config = dataclasses.replace(PLAIN, speckle_enabled=False, noise_intensity=0.0, sidelobe_level_db=-18.0,
+                                 sidelobe_extent_beams=12)
+    level = 10 ** (config.sidelobe_level_db / 10)
+    share = 1 - 2 * sum(level * 2 / k for k in range(2, 14))
     image = form_polar_image(config, _point_echo(config), REFLECTIVITY, LABELS, np.random.default_rng(0)).intensity
-    row = int(np.argmax(image[:, 64]))
-    # The first side lobe sits two beams out at sidelobe_level_db below the main lobe's peak.
-    assert 10 * math.log10(image[row, 66] / image[row, 64]) == pytest.approx(config.sidelobe_level_db, abs=0.3)
-    assert image[row, 64 + config.sidelobe_extent_beams + 3] == 0.0  # nothing beyond the side lobes
-    # Energy-conserving: the blur moves energy, it does not make any.
-    plain = form_polar_image(dataclasses.replace(PLAIN, speckle_enabled=False, noise_intensity=0.0),
-                             _point_echo(config), REFLECTIVITY, LABELS, np.random.default_rng(0)).intensity
-    assert image.sum(dtype=np.float64) == pytest.approx(plain.sum(dtype=np.float64), rel=1e-4)
+    plain = form_polar_image(dataclasses.replace(config, sidelobe_level_db=None), _point_echo(config), REFLECTIVITY,
+                             LABELS, np.random.default_rng(0)).intensity
+    rows = plain[:, 64] > 0
+    assert np.allclose(image[rows, 64], share * plain[rows, 64], rtol=1e-4)
+    assert np.all(image[:, 65] == 0) and np.all(image[:, 64 + 14] == 0)
+    for k in (2, 5, 13):
+        assert np.allclose(image[rows, 64 + k], level * 2 / k * plain[rows, 64], rtol=1e-4)
+        assert np.allclose(image[rows, 64 - k], image[rows, 64 + k])
+    # With the ARIS main lobe and pulse response too, the blur moves energy and makes none.
+    aris = dataclasses.replace(ARIS_EXPLORER_3000, speckle_enabled=False, noise_intensity=0.0, sidelobe_floor_db=None)
+    blurred = form_polar_image(aris, _point_echo(aris), REFLECTIVITY, LABELS, np.random.default_rng(0)).intensity
+    assert blurred.sum(dtype=np.float64) == pytest.approx(plain.sum(dtype=np.float64), rel=1e-4)
+    assert blurred[:, 63].sum() > 0.05 * blurred[:, 64].sum()  # the main lobe spreads into the next beam
     # The far side-lobe pedestal: every beam of the row gets that share of the row's echo.
     pedestal = dataclasses.replace(PLAIN, speckle_enabled=False, noise_intensity=0.0, sidelobe_floor_db=-30.0)
     lifted = form_polar_image(pedestal, _point_echo(config), REFLECTIVITY, LABELS, np.random.default_rng(0)).intensity
-    rows = plain[:, 64] > 0
     assert np.allclose(lifted[rows, 10], 1e-3 * plain[rows].sum(axis=1), rtol=1e-3)
 
 
