@@ -112,8 +112,9 @@ class SimAppearance:
     """Factor on every object's transmission (0 turns returns beyond the first surface off)."""
     reverberation_gain: float = 1.0
     """Factor on every object's reverberation (0: back walls only, no ladder)."""
-    reverberation_echoes: int = 2
-    """How many further round trips between the walls are drawn."""
+    reverberation_echoes: int = 8
+    """How many further round trips between the walls are drawn (real standing glass bottles show
+    a ladder of eight or more)."""
     specular_exponent: float = _ARIS.specular_exponent
     """Sharpness of the specular lobe."""
     noise_intensity: float = _ARIS.noise_intensity
@@ -240,7 +241,7 @@ PARAMETER_BOUNDS: dict[str, tuple[float, float]] = {
     "aim_height_fraction": (0.0, 1.0),
     "transmission_gain": (0.0, 1.5),
     "reverberation_gain": (0.0, 1.5),
-    "reverberation_echoes": (0, 4),
+    "reverberation_echoes": (0, 16),
     "specular_exponent": (1.0, 400.0),
     "noise_intensity": (0.0, 1e-2),
     "psf_range_bins": (0.0, 3.0),

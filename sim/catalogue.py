@@ -7,7 +7,9 @@ how strongly each object scatters sound and which poses the real data shows it i
 Reflectivity is the relative backscatter of the surface (0..1, the same unit as
 `sonar_render.SonarConfig`'s intensity). Values follow the acoustic impedance contrast with water:
 metal highest, glass next, rubber with its steel belts, then thin plastics and cartons; the
-sediment of the seafloor is weaker than any object.
+sediment of the seafloor is weaker than any object. They are set so that real objects' bright
+parts, some 70 levels (about 7 dB) above the plate they stand on in the real training-sector
+crops, come out alike (the plate is `sim.appearance.SimAppearance.plate_reflectivity`).
 
 Transmission is the share of the incident intensity that passes one wall of a hollow object, one
 way (so a back wall's echo is weaker by transmission^2 and what lies behind the object by
@@ -19,8 +21,9 @@ the walls (the inner reflections of the two walls), which draws the ladder of ec
 glass bottle or a can; it is small where the walls reflect little (plastics).
 
 Specular share: the smoother the surface at the 0.5 mm wavelength, the more of its echo is a glint
-from faces that meet the beam square-on and the less a diffuse return from faces seen obliquely
-(a smooth box's top, seen at 50 deg incidence, is about as bright as the rough plate under it).
+from faces that meet the beam square-on and the less a diffuse return from faces seen obliquely.
+Real objects' bodies look like the plate they stand on or darker, their edges, ribs and
+reverberation ladders bright: mostly specular (0.85 for metal, glass and rigid plastic).
 
 Crop size: the real ``object`` crops are drawn once per sequence; measured over the training
 (odd) sectors of each object's real sequences, their width and height in beam widths (pixels
@@ -68,24 +71,24 @@ class DebrisSpec:
 
 
 CATALOGUE: tuple[DebrisSpec, ...] = (
-    DebrisSpec("brown-glass-bottle", "glass", 0.70, (SIDEWAYS,), 0.35, 0.30, (25.7, 27.5), 0.8),
-    DebrisSpec("can", "aluminium", 0.85, (SIDEWAYS, STANDING), 0.25, 0.35, (24.0, 21.0), 0.8),
-    DebrisSpec("drink-carton", "laminated carton", 0.45, (SIDEWAYS, STANDING), 0.60, 0.10, (26.5, 24.2), 0.5),
-    DebrisSpec("drink-sachet", "plastic foil", 0.50, (SIDEWAYS,), 0.50, 0.10, (21.8, 20.0), 0.6),
-    DebrisSpec("glass-bottle", "glass", 0.70, (SIDEWAYS, STANDING), 0.35, 0.30, (29.2, 31.8), 0.8),
-    DebrisSpec("glass-jar", "glass", 0.70, (SIDEWAYS, STANDING), 0.35, 0.30, (22.7, 22.2), 0.8),
-    DebrisSpec("large-tire", "steel-belted rubber", 0.60, (SIDEWAYS,), 0.0, 0.0, (73.1, 63.6), 0.4),
-    DebrisSpec("metal-bottle", "steel", 0.90, (SIDEWAYS,), 0.0, 0.0, (31.1, 26.3), 0.8),
-    DebrisSpec("metal-box", "steel", 0.90, (STANDING,), 0.0, 0.0, (30.9, 29.8), 0.8),
-    DebrisSpec("plastic-bidon", "HDPE", 0.50, (SIDEWAYS,), 0.60, 0.08, (29.2, 25.6), 0.7),
-    DebrisSpec("plastic-bottle", "PET", 0.50, (SIDEWAYS, STANDING), 0.65, 0.08, (30.8, 29.3), 0.8),
-    DebrisSpec("plastic-pipe", "PVC", 0.55, (SIDEWAYS,), 0.55, 0.08, (35.5, 34.1), 0.8),
-    DebrisSpec("plastic-propeller", "plastic", 0.45, (STANDING,), 0.30, 0.0, (30.4, 29.7), 0.7),
-    DebrisSpec("potion-glass-bottle", "glass", 0.70, (SIDEWAYS,), 0.35, 0.30, (25.6, 25.9), 0.8),
+    DebrisSpec("brown-glass-bottle", "glass", 0.70, (SIDEWAYS,), 0.35, 0.65, (25.7, 27.5), 0.85),
+    DebrisSpec("can", "aluminium", 0.80, (SIDEWAYS, STANDING), 0.25, 0.65, (24.0, 21.0), 0.85),
+    DebrisSpec("drink-carton", "laminated carton", 0.45, (SIDEWAYS, STANDING), 0.60, 0.20, (26.5, 24.2), 0.6),
+    DebrisSpec("drink-sachet", "plastic foil", 0.50, (SIDEWAYS,), 0.50, 0.20, (21.8, 20.0), 0.6),
+    DebrisSpec("glass-bottle", "glass", 0.70, (SIDEWAYS, STANDING), 0.35, 0.65, (29.2, 31.8), 0.85),
+    DebrisSpec("glass-jar", "glass", 0.70, (SIDEWAYS, STANDING), 0.35, 0.65, (22.7, 22.2), 0.85),
+    DebrisSpec("large-tire", "steel-belted rubber", 0.60, (SIDEWAYS,), 0.0, 0.0, (73.1, 63.6), 0.5),
+    DebrisSpec("metal-bottle", "steel", 0.85, (SIDEWAYS,), 0.0, 0.0, (31.1, 26.3), 0.85),
+    DebrisSpec("metal-box", "steel", 0.85, (STANDING,), 0.0, 0.0, (30.9, 29.8), 0.85),
+    DebrisSpec("plastic-bidon", "HDPE", 0.50, (SIDEWAYS,), 0.60, 0.25, (29.2, 25.6), 0.7),
+    DebrisSpec("plastic-bottle", "PET", 0.50, (SIDEWAYS, STANDING), 0.65, 0.3, (30.8, 29.3), 0.85),
+    DebrisSpec("plastic-pipe", "PVC", 0.55, (SIDEWAYS,), 0.55, 0.3, (35.5, 34.1), 0.85),
+    DebrisSpec("plastic-propeller", "plastic", 0.35, (STANDING,), 0.30, 0.0, (30.4, 29.7), 0.7),
+    DebrisSpec("potion-glass-bottle", "glass", 0.70, (SIDEWAYS,), 0.35, 0.65, (25.6, 25.9), 0.85),
     DebrisSpec(PLATFORM_NAME, "aluminium and plastic", 0.60, (STANDING,), 0.0, 0.0, (26.7, 24.6), 0.0),
-    DebrisSpec("small-tire", "rubber", 0.50, (STANDING,), 0.0, 0.0, (29.4, 27.6), 0.4),
-    DebrisSpec("valve", "cast iron", 0.90, (STANDING,), 0.0, 0.0, (37.6, 38.7), 0.6),
-    DebrisSpec("wrench", "steel", 0.90, (STANDING,), 0.0, 0.0, (38.9, 34.2), 0.6),
+    DebrisSpec("small-tire", "rubber", 0.50, (STANDING,), 0.0, 0.0, (29.4, 27.6), 0.5),
+    DebrisSpec("valve", "cast iron", 0.85, (STANDING,), 0.0, 0.0, (37.6, 38.7), 0.7),
+    DebrisSpec("wrench", "steel", 0.85, (STANDING,), 0.0, 0.0, (38.9, 34.2), 0.7),
 )
 
 DEBRIS_NAMES: tuple[str, ...] = tuple(spec.name for spec in CATALOGUE)

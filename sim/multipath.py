@@ -10,8 +10,11 @@ Shell terms (`shell_paths`), for rays whose first hit is a geom with transmissio
                    at the back wall's range, scattered by the back wall's own reflectivity.
     reverberation  the wave that returned from the back wall is partly reflected by the inner side
                    of the near wall and makes another round trip: echo k (k = 1 .. K) lies k wall
-                   separations behind the back wall, with path gain t^2 rho^k (rho: the object's
-                   reverberation, the product of the two inner reflections).
+                   separations behind the back wall, with path gain t^2 rho^k L (rho: the object's
+                   reverberation, the product of the two inner reflections; L = cos(i)^p the
+                   specular lobe at the near wall, since only rays meeting the walls square-on keep
+                   returning along the beam). This draws the ladder of evenly spaced echoes that
+                   real frames show behind standing glass bottles and cans.
     through        what lies behind the object (the plate, the seafloor) seen through both walls,
                    each way: path gain t^4; found by casting the same rays again with the target's
                    body excluded.
@@ -35,6 +38,9 @@ import numpy as np
 from sim.raycast import SonarRayCaster
 from sim.shells import exit_distance
 from sonar_render import EchoPaths, RayHits, SonarConfig
+
+_RINGING_THRESHOLD = 1e-3
+"""Rays whose specular lobe at the near wall is below this do not reverberate (negligible)."""
 
 
 def shell_paths(
@@ -70,13 +76,19 @@ def shell_paths(
         inner = -(exit_normal[ok] @ rotation)  # the far wall's inner side faces the sensor
         two_way = t[ok] ** 2
         parts.append((rays[ok], exit_m[ok], inner, geoms[ok], two_way))
+        # Reverberation is a coherent, specular path: only rays that meet the near wall close to
+        # square-on (within the specular lobe) stay in the beam round trip after round trip.
         rho = np.take(geom_reverberation, geoms[ok])
-        separation = exit_m[ok] - entry[ok]
-        for k in range(1, reverberation_echoes + 1):
-            gain = two_way * rho**k
-            if not np.any(gain > 0):
-                break
-            parts.append((rays[ok], exit_m[ok] + k * separation, inner, geoms[ok], gain))
+        square_on = np.clip(-np.einsum("ij,ij->i", hits.normal[rays[ok]], config.ray_directions[rays[ok]]), 0.0, 1.0)
+        lobe = square_on**config.specular_exponent
+        ringing = np.flatnonzero((rho > 0) & (lobe > _RINGING_THRESHOLD))
+        if ringing.size:
+            separation = exit_m[ok][ringing] - entry[ok][ringing]
+            base = two_way[ringing] * lobe[ringing]
+            for k in range(1, reverberation_echoes + 1):
+                gain = base * rho[ringing] ** k
+                parts.append((rays[ok][ringing], exit_m[ok][ringing] + k * separation, inner[ringing],
+                              geoms[ok][ringing], gain))
 
     distance, geom, normal = caster.cast_subset(rays, origin, directions, target_body_id, config.range_max_m)
     behind = np.flatnonzero((geom >= 0) & (distance > 0))

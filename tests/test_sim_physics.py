@@ -132,18 +132,22 @@ def test_reverberation_draws_a_ladder_and_the_floor_shows_through_at_t_to_the_fo
     t = 0.6
     paths = shell_paths(caster, hits, rotation, np.array([0.0, t, 0.0]), np.array([0.0, 0.3, 0.0]), 2, 1)
     echo = paths[0]
-    box_rays = echo.ray_index[echo.geom_id == 1]
-    counts = np.bincount(np.searchsorted(np.unique(box_rays), box_rays))
-    assert np.all(counts == 3)  # back wall and two more round trips per ray
-    gains = np.sort(np.unique(np.round(echo.path_gain[echo.geom_id == 1], 9)))
-    assert np.allclose(gains, np.sort([t**2, t**2 * 0.3, t**2 * 0.09]))
-    # Successive echoes of one ray lie one wall separation (exit - entry) apart.
-    for ray in np.unique(box_rays)[::97]:
-        ranges = np.sort(echo.range_m[(echo.ray_index == ray) & (echo.geom_id == 1)])
-        separation = ranges[0] - hits.distance_m[ray]
+    box = echo.geom_id == 1
+    rays, counts = np.unique(echo.ray_index[box], return_counts=True)
+    square_on = -np.einsum("ij,ij->i", hits.normal[rays], PLAIN.ray_directions[rays])
+    lobe = np.clip(square_on, 0, 1) ** PLAIN.specular_exponent
+    ringing = lobe > 1e-3
+    # Rays meeting the face near square-on ring: the back wall and two more round trips; the rest
+    # (the box's top, seen at grazing incidence) return from the back wall only.
+    assert ringing.sum() > 500 and np.all(counts[ringing] == 3) and np.all(counts[~ringing] == 1)
+    for ray, l in zip(rays[ringing][::101], lobe[ringing][::101]):
+        gains = np.sort(echo.path_gain[box & (echo.ray_index == ray)])[::-1]
+        assert np.allclose(gains, [t**2, t**2 * 0.3 * l, t**2 * 0.09 * l])
+        ranges = np.sort(echo.range_m[box & (echo.ray_index == ray)])
+        separation = ranges[0] - hits.distance_m[ray]  # successive echoes one wall separation apart
         assert separation > 0 and np.allclose(np.diff(ranges), separation, rtol=1e-6)
     centre = int(np.flatnonzero((PLAIN.ray_beam_index == 64) & (hits.geom_id == 1))[PLAIN.elevation_rays // 4])
-    assert np.sort(echo.range_m[(echo.ray_index == centre) & (echo.geom_id == 1)])[0] - hits.distance_m[centre] == \
+    assert np.sort(echo.range_m[(echo.ray_index == centre) & box])[0] - hits.distance_m[centre] == \
         pytest.approx(0.2 / caster.world_directions[centre, 0], rel=1e-6)  # through the back face
     floor = echo.geom_id == 0
     assert floor.any() and np.allclose(echo.path_gain[floor], t**4)
