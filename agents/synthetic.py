@@ -162,7 +162,7 @@ def sample_draw(config: SyntheticConfig, object_index: int, draw: int) -> SceneD
     spec = debris_spec(name)
     uniform = lambda bounds: float(rng.uniform(*bounds))  # noqa: E731 - local shorthand
     pose = spec.real_poses[int(rng.integers(len(spec.real_poses)))]
-    on_platform = bool(rng.random() < r.platform_probability)
+    on_platform = bool(rng.random() < r.platform_probability) and spec.on_plate
     return SceneDraw(
         object_name=name,
         pose=pose,

@@ -115,8 +115,9 @@ class SimAppearance:
     reverberation_echoes: int = 8
     """How many further round trips between the walls are drawn (real standing glass bottles show
     a ladder of eight or more)."""
-    specular_exponent: float = _ARIS.specular_exponent
-    """Sharpness of the specular lobe."""
+    specular_exponent: float = 12.0
+    """Sharpness of the specular lobe, cos(i)^p: real objects are not mirrors at the 0.5 mm wavelength,
+    so a cylinder's glint covers a broad band of its side rather than a line."""
     noise_intensity: float = _ARIS.noise_intensity
     """Mean intensity of the noise floor."""
     psf_range_bins: float = _ARIS.psf_range_bins

@@ -23,7 +23,8 @@ glass bottle or a can; it is small where the walls reflect little (plastics).
 Specular share: the smoother the surface at the 0.5 mm wavelength, the more of its echo is a glint
 from faces that meet the beam square-on and the less a diffuse return from faces seen obliquely.
 Real objects' bodies look like the plate they stand on or darker, their edges, ribs and
-reverberation ladders bright: mostly specular (0.85 for metal, glass and rigid plastic).
+reverberation ladders bright: mostly specular (0.85 for metal, glass and rigid plastic); forged
+and cast metal (the wrench, the valve) is rough and bright all over.
 
 Crop size: the real ``object`` crops are drawn once per sequence; measured over the training
 (odd) sectors of each object's real sequences, their width and height in beam widths (pixels
@@ -64,6 +65,8 @@ class DebrisSpec:
     specular: float = 0.7
     """Share of the reflectivity in the specular lobe: smooth metal, glass and plastic high, carton and
     rubber lower (the supports, plate and seafloor, are rough: 0)."""
+    on_plate: bool = True
+    """The real recordings show the turntable plate under it (the valve's show a dark floor only)."""
 
     @property
     def body_name(self) -> str:
@@ -87,8 +90,8 @@ CATALOGUE: tuple[DebrisSpec, ...] = (
     DebrisSpec("potion-glass-bottle", "glass", 0.70, (SIDEWAYS,), 0.35, 0.65, (25.6, 25.9), 0.85),
     DebrisSpec(PLATFORM_NAME, "aluminium and plastic", 0.60, (STANDING,), 0.0, 0.0, (26.7, 24.6), 0.0),
     DebrisSpec("small-tire", "rubber", 0.50, (STANDING,), 0.0, 0.0, (29.4, 27.6), 0.5),
-    DebrisSpec("valve", "cast iron", 0.85, (STANDING,), 0.0, 0.0, (37.6, 38.7), 0.7),
-    DebrisSpec("wrench", "steel", 0.85, (STANDING,), 0.0, 0.0, (38.9, 34.2), 0.7),
+    DebrisSpec("valve", "cast iron", 0.85, (STANDING,), 0.0, 0.0, (37.6, 38.7), 0.4, False),
+    DebrisSpec("wrench", "forged steel", 0.85, (STANDING,), 0.0, 0.0, (38.9, 34.2), 0.3),
 )
 
 DEBRIS_NAMES: tuple[str, ...] = tuple(spec.name for spec in CATALOGUE)

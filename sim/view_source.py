@@ -25,9 +25,15 @@ import math
 
 import numpy as np
 
+from sim.appearance import SimAppearance
 from sim.catalogue import STANDING
 from sim.scene import DEFAULT_STANDOFF_M, SceneLabel, SonarFrame, SonarScene, TargetLayout
-from sonar_render import label_box
+from sonar_render import ARIS_EXPLORER_3000, SonarConfig, label_box
+
+REAL_SLANT_RANGE_M = 2.4
+"""Slant range of the real turntable recordings: a 0.6 m car tyre spans about 65 beam widths."""
+REAL_TILT_DEG = 40.0
+"""Grazing angle of the real recordings: the square plate's range extent is 0.74 of its width."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -167,3 +173,25 @@ class SimViewSource:
             start = int(np.clip(math.floor(centre - 0.5 * side), 0, limit - side))
             box += [start, start + side]
         return tuple(box)
+
+
+def turntable_view_source(
+    appearance: SimAppearance | None = None,
+    sonar: SonarConfig = ARIS_EXPLORER_3000,
+    slant_range_m: float = REAL_SLANT_RANGE_M,
+    tilt_deg: float = REAL_TILT_DEG,
+    window_m: float = 0.75,
+    fan_width_px: int = 480,
+    crop: CropSpec | None = None,
+) -> tuple[SimViewSource, float]:
+    """A view source in the real recordings' geometry, and the viewpoint circle's radius.
+
+    The sonar (with the appearance's formation and display parameters) looks down at `tilt_deg`
+    from `slant_range_m`, its range window `window_m` either side of the target and its fan
+    `fan_width_px` wide (about 3 mm pixels, beams about 2.9 px, like the real crops).
+    """
+    appearance = appearance if appearance is not None else SimAppearance()
+    config = dataclasses.replace(appearance.sonar_config(sonar), range_min_m=max(slant_range_m - window_m, 0.1),
+                                 range_max_m=slant_range_m + window_m, fan_width_px=fan_width_px)
+    scene = SonarScene(config, appearance=appearance, sonar_tilt_deg=tilt_deg)
+    return SimViewSource(scene, crop), slant_range_m * math.cos(math.radians(tilt_deg))

@@ -114,7 +114,7 @@ class SonarConfig:
     """Intensity (dB re the relative unit) shown as 0 in the 8-bit image. The ARIS defaults of the
     display and speckle (floor, span, power, looks, point-spread widths) are fitted to the real
     empty-plate frames of the training sectors, rendered at 2.4 m and 40 deg with the default
-    appearance (tests/test_sonar_texture.py measures them): plate level median / std / skew
+    appearance (tests/test_sim_texture.py checks them): plate level median / std / skew
     130 / 27 / -0.08 real, 128 / 30 / 0.07 sim; tank floor 64 / 22 / 0.23 real, 62 / 22 / 0.1 sim;
     intensity autocorrelation across pixels 0.71 0.43 0.17 0.12 0.09 real, 0.73 0.45 0.20 0.13 0.07
     sim; along range 0.38 0.09 real, 0.35 0.04 sim."""

@@ -3,7 +3,8 @@
 render   --object can --viewpoint 3 --distance-m 3 --yaw-deg 0 --seed 0 --out DIR
          writes polar.png, fan.png, polar.npy (float32), labels.npy and meta.json, each atomically.
 render   --gallery --out DIR
-         writes gallery.png: every catalogue object at several viewpoints beside real turntable
+         writes gallery.png: every catalogue object at several viewpoints (on the turntable plate,
+         in the real recordings' geometry, cropped like the real crops) beside real turntable
          frames of the same object.
 bench render --json FILE
          frames per second of the full render (ray cast, image formation with speckle, fan) for the
@@ -137,13 +138,18 @@ def write_gallery(scene: SonarScene, data_dir: Path, out_dir: Path, rng: np.rand
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from sim.view_source import SimTarget, turntable_view_source
+
     columns = len(GALLERY_VIEWPOINTS) + GALLERY_REAL_FRAMES
     figure, axes = plt.subplots(len(CATALOGUE), columns, figsize=(1.6 * columns, 1.6 * len(CATALOGUE)))
+    # Sim crops in the real recordings' geometry (on the plate, 2.4 m, 40 deg), cut like the real ones.
+    source, distance_m = turntable_view_source(scene.appearance, scene.config)
     for row, spec in enumerate(CATALOGUE):
         pose = spec.real_poses[0]
         for column, viewpoint in enumerate(GALLERY_VIEWPOINTS):
-            frame = scene.render(spec.name, viewpoint_angle_deg(viewpoint), 3.0, 0.0, rng, pose=pose)
-            axes[row, column].imshow(_target_crop(frame), cmap="gray", vmin=0, vmax=255)
+            target = SimTarget(spec.name, pose, distance_m=distance_m, on_platform=True)
+            crop = source.view(target, viewpoint_angle_deg(viewpoint), rng).image
+            axes[row, column].imshow(crop, cmap="gray", vmin=0, vmax=255)
             if row == 0:
                 axes[row, column].set_title(f"sim k={viewpoint}", fontsize=8)
         for offset, real in enumerate(_real_frames(data_dir, spec.name, pose)):
