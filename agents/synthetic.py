@@ -65,6 +65,9 @@ class Randomisation:
     """Share of the object's height sunk into the seafloor (objects on the platform are not buried)."""
     platform_probability: float = 0.85
     """Chance that the object stands on the turntable plate rather than on the seafloor."""
+    appearance_spread: float = 1.0
+    """Scale of the per-draw randomisation of the appearance around `SyntheticConfig.appearance`
+    (`sim.appearance.SimAppearance.randomised`; 0 keeps the appearance as given)."""
     range_window_m: float = 0.75
     """The sonar's range window spans the target's slant range +- this."""
 
@@ -141,6 +144,8 @@ class SceneDraw:
     yaw_deg: float
     target_offset_m: tuple[float, float]
     altitude_change_m: float
+    appearance_seed: int = 0
+    """Seeds the draw's randomised appearance."""
 
     @property
     def file_pose(self) -> str:
@@ -179,13 +184,16 @@ def sample_draw(config: SyntheticConfig, object_index: int, draw: int) -> SceneD
         yaw_deg=uniform((0.0, 360.0)),
         target_offset_m=(float(rng.normal(0.0, 0.03)), float(rng.normal(0.0, 0.03))),
         altitude_change_m=uniform((-0.05, 0.05)),
+        appearance_seed=int(rng.integers(2**31)),
     )
 
 
 def draw_view_source(config: SyntheticConfig, draw: SceneDraw) -> tuple[SimViewSource, SimTarget]:
     """The view source (sonar and scene of the draw) and the target it looks at."""
     slant_m = draw.distance_m / math.cos(math.radians(draw.tilt_deg))
-    base = config.appearance.sonar_config(PRESETS[config.sonar])
+    appearance = config.appearance.randomised(np.random.default_rng(draw.appearance_seed),
+                                              config.randomisation.appearance_spread)
+    base = appearance.sonar_config(PRESETS[config.sonar])
     window = config.randomisation.range_window_m
     sonar = dataclasses.replace(
         base,
@@ -196,7 +204,7 @@ def draw_view_source(config: SyntheticConfig, draw: SceneDraw) -> tuple[SimViewS
         noise_intensity=base.noise_intensity * draw.noise_factor,
         speckle_looks=draw.speckle_looks if base.speckle_model == "incoherent" else base.speckle_looks,
     )
-    scene = SonarScene(sonar, appearance=config.appearance, sonar_tilt_deg=draw.tilt_deg,
+    scene = SonarScene(sonar, appearance=appearance, sonar_tilt_deg=draw.tilt_deg,
                        seafloor_reflectivity=draw.seafloor_reflectivity, object_scale=draw.object_scale)
     physics = scene.target_model(draw.object_name, draw.on_platform).physics
     burial_m = draw.burial_fraction * physics.debris_height_m(draw.object_name, draw.pose)

@@ -24,6 +24,8 @@ import json
 import math
 from collections.abc import Mapping
 
+import numpy as np
+
 from sim.catalogue import CATALOGUE, PLATFORM_NAME, debris_spec
 from sonar_render import ARIS_EXPLORER_3000, SonarConfig
 
@@ -222,6 +224,26 @@ class SimAppearance:
                 top[name] = int(value) if name in _INTEGER_PARAMETERS else float(value)
         return dataclasses.replace(self, objects=tuple(objects.items()), **top)
 
+    def randomised(self, rng: np.random.Generator, spread: float = 1.0) -> SimAppearance:
+        """A domain-randomised variant: every parameter with a `RANDOMISATION` entry moved by a draw
+        from `rng` (multiplicative ``log`` spreads: times exp(U(-s, s)); ``add``: plus U(-s, s)), each
+        spread scaled by `spread` (0: unchanged), then clipped to its bounds."""
+        if spread <= 0:
+            return self
+        flat = self.to_flat()
+        bounds = self.bounds()
+        changed: dict[str, float] = {}
+        for name, value in flat.items():
+            rule = RANDOMISATION.get(name.rsplit(".", 1)[1] if name.startswith("objects.") else name)
+            if rule is None:
+                continue
+            kind, width = rule
+            step = rng.uniform(-width * spread, width * spread)
+            moved = value * math.exp(step) if kind == "log" else value + step
+            low, high = bounds[name]
+            changed[name] = float(min(max(moved, low), high))
+        return self.replace_flat(changed)
+
     def to_json(self) -> dict:
         """The flat parameters as a JSON-ready dict."""
         return self.to_flat()
@@ -264,3 +286,26 @@ def appearance_json(appearance: SimAppearance) -> str:
     """Canonical JSON text of an appearance (sorted keys), e.g. for a manifest hash."""
     return json.dumps(appearance.to_json(), sort_keys=True)
 
+
+RANDOMISATION: dict[str, tuple[str, float]] = {
+    "reflectivity": ("log", 0.35),
+    "specular": ("add", 0.15),
+    "transmission": ("log", 0.4),
+    "reverberation": ("log", 0.5),
+    "crop_width_beams": ("log", 0.1),
+    "crop_height_beams": ("log", 0.1),
+    "plate_reflectivity": ("log", 0.3),
+    "plate_bounce": ("log", 0.5),
+    "seafloor_bounce": ("log", 0.5),
+    "specular_exponent": ("log", 0.6),
+    "psf_range_bins": ("log", 0.3),
+    "psf_beams": ("log", 0.25),
+    "sidelobe_level_db": ("add", 4.0),
+    "sidelobe_floor_db": ("add", 5.0),
+    "detection_range_bins": ("log", 0.3),
+    "glint_steady_fraction": ("add", 0.3),
+    "display_range_db": ("log", 0.15),
+    "display_power": ("add", 0.1),
+}
+"""Domain-randomisation spreads of `SimAppearance.randomised`, by parameter (per-object ones by
+their last name part): multiplicative ``log`` (exp(U(-s, s)): 0.35 is about +-3 dB) or additive."""

@@ -357,8 +357,8 @@ def _accumulate_echo(
         return None
     quanta_per_unit = 2.0 ** math.floor(_EXACT_SUM_BITS - math.log2(total))
     num_classes = len(surfaces.label_values)
-    steady_offset = num_classes * (num_bins + 1) * num_beams
     keys, weights = [], []
+    glint_keys, glint_weights = [], []
     for e in sets:
         quanta = e.energy
         quanta *= np.float32(quanta_per_unit)  # times a power of two: exact
@@ -370,14 +370,17 @@ def _accumulate_echo(
         keys += [first_key + e.slot_offset, stop_key + e.slot_offset]
         weights += [quanta, -quanta]
         if want_steady and e.steady is not None and e.steady[0].size:
+            # Glints are few and cover a bin or two each: spread each over its footprint directly.
             glints, glint = e.steady
-            glint *= np.float32(quanta_per_unit)
-            np.rint(glint, out=glint)
-            keys += [first_key[glints] + steady_offset, stop_key[glints] + steady_offset]
-            weights += [glint, -glint]
+            spans = (e.stop_bin[glints] - e.first_bin[glints]).astype(np.int64)
+            keep = spans > 0
+            glints, glint, spans = glints[keep], glint[keep], spans[keep]
+            starts = np.repeat(first_key[glints].astype(np.int64), spans)
+            steps = np.arange(int(spans.sum()), dtype=np.int64) - np.repeat(np.cumsum(spans) - spans, spans)
+            glint_keys.append(starts + steps * num_beams)
+            glint_weights.append(np.repeat(glint, spans))
 
-    slots = num_classes + (1 if want_steady else 0)
-    rows = slots * (num_bins + 1)
+    rows = num_classes * (num_bins + 1)
     difference = np.bincount(np.concatenate(keys), np.concatenate(weights), minlength=rows * num_beams)
     sums = cv2.integral(difference.reshape(rows, num_beams), sum=_scratch("sums", (rows + 1, num_beams + 1), np.float64))
     running = cv2.subtract(
@@ -385,8 +388,9 @@ def _accumulate_echo(
     )
     stride = num_bins + 1
     class_quanta = [running[k * stride : k * stride + num_bins] for k in range(num_classes)]
-    if want_steady:
-        steady_quanta = running[num_classes * stride : num_classes * stride + num_bins]
+    if glint_keys:
+        steady_quanta = np.bincount(np.concatenate(glint_keys), np.concatenate(glint_weights) * quanta_per_unit,
+                                    minlength=num_bins * num_beams).astype(np.float32).reshape(num_bins, num_beams)
     else:
         steady_quanta = np.zeros((num_bins, num_beams), dtype=np.float32)
     return surfaces.label_values, class_quanta, steady_quanta, 1.0 / quanta_per_unit
@@ -619,21 +623,19 @@ def _coherent_sidelobe_kernel(config: SonarConfig) -> np.ndarray | None:
     return kernel.astype(np.float32)
 
 
-def _rayleigh_phasor_parts(rng: np.random.Generator, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """(ln U, phase) of independent uniforms on the 24-bit grid of `_log_uniform`, both float32 of
-    `shape`, from one 64-bit word per cell: sqrt(-ln U) exp(i phase) is a unit circular complex
-    Gaussian (Box-Muller)."""
-    count = shape[0] * shape[1]
-    words = rng.bit_generator.random_raw(count)
-    # Each 32-bit half of a word, as signed integers shifted down to 24 bits, plus 2^23 + 1/2:
-    # k + 1/2 with k uniform in [0, 2^24), exact in float32 (as `_log_uniform`).
-    halves = np.right_shift(words.view(np.int32), 32 - _UNIFORM_BITS).reshape(shape[0], shape[1], 2)
-    grid = cv2.add(halves, (float(2 ** (_UNIFORM_BITS - 1)) + 0.5,) * 2, dtype=cv2.CV_32F)
-    log_u, phase = cv2.split(grid)
-    cv2.log(log_u, dst=log_u)
-    cv2.subtract(log_u, _UNIFORM_BITS * math.log(2.0), dst=log_u)
-    cv2.multiply(phase, 2.0 * math.pi / 2**_UNIFORM_BITS, dst=phase)
-    return log_u, phase
+def _rayleigh_phasor(rng: np.random.Generator, minus_log_u: np.ndarray, phase: np.ndarray) -> None:
+    """Fill `minus_log_u` with -ln U and `phase` with 2 pi V, U and V independent uniforms (float32,
+    in place): sqrt(-ln U) exp(i 2 pi V) is a unit circular complex Gaussian (Box-Muller).
+
+    numpy's float32 uniforms u lie on the grid k / 2^24, k in [0, 2^24); U = 1 - u is exact and in
+    (0, 1], so -ln U is finite (at most 24 ln 2 = 16.6: the exponential's tail beyond holds 6e-8).
+    """
+    rng.random(dtype=np.float32, out=minus_log_u)
+    np.subtract(np.float32(1.0), minus_log_u, out=minus_log_u)
+    cv2.log(minus_log_u, dst=minus_log_u)
+    np.negative(minus_log_u, out=minus_log_u)
+    rng.random(dtype=np.float32, out=phase)
+    np.multiply(phase, np.float32(2.0 * math.pi), out=phase)
 
 
 def _coherent_image(
@@ -685,20 +687,31 @@ def _coherent_image(
     # given phase 0: |s + n| is Rician whatever s's phase (and one facet's glint spread by the
     # point-spread function is coherent with itself, as it should be).
     glint_amplitude = cv2.sqrt(steady) if steady is not None and cv2.countNonZero(steady) > 0 else None
-    intensity = None
+    # Big temporaries live in per-thread scratch buffers (fresh megabyte-sized arrays every frame
+    # cost page faults); only the returned intensity is a new array.
+    magnitude, phase = _scratch("coherent_u", shape, np.float32), _scratch("coherent_phase", shape, np.float32)
+    real, imaginary = _scratch("coherent_re", shape, np.float32), _scratch("coherent_im", shape, np.float32)
+    real_blurred = _scratch("coherent_re_psf", shape, np.float32)
+    imaginary_blurred = _scratch("coherent_im_psf", shape, np.float32)
+    look = _scratch("coherent_look", shape, np.float32)
+    intensity = np.zeros(shape, dtype=np.float32)
     for _ in range(looks):
-        log_u, phase = _rayleigh_phasor_parts(rng, shape)
-        magnitude = cv2.multiply(log_u, diffuse, dst=log_u, scale=-1.0)
+        _rayleigh_phasor(rng, magnitude, phase)  # magnitude holds -ln U, U uniform on (0, 1]
+        cv2.multiply(magnitude, diffuse, dst=magnitude)
         cv2.sqrt(magnitude, dst=magnitude)
-        real, imaginary = cv2.polarToCart(magnitude, phase)
+        cv2.polarToCart(magnitude, phase, x=real, y=imaginary)
         if glint_amplitude is not None:
             cv2.add(real, glint_amplitude, dst=real)
         if blurs:
-            real = cv2.sepFilter2D(real, cv2.CV_32F, beam_kernel, range_kernel, borderType=_BORDER)
-            imaginary = cv2.sepFilter2D(imaginary, cv2.CV_32F, beam_kernel, range_kernel, borderType=_BORDER)
-        look = cv2.multiply(real, real)
-        look = cv2.add(look, cv2.multiply(imaginary, imaginary), dst=look)
-        intensity = look if intensity is None else cv2.add(intensity, look, dst=intensity)
+            re = cv2.sepFilter2D(real, cv2.CV_32F, beam_kernel, range_kernel, dst=real_blurred, borderType=_BORDER)
+            im = cv2.sepFilter2D(imaginary, cv2.CV_32F, beam_kernel, range_kernel, dst=imaginary_blurred,
+                                 borderType=_BORDER)
+        else:
+            re, im = real, imaginary
+        cv2.multiply(re, re, dst=look)
+        cv2.add(intensity, look, dst=intensity)
+        cv2.multiply(im, im, dst=look)
+        cv2.add(intensity, look, dst=intensity)
     if looks > 1:
         intensity *= np.float32(1.0 / looks)
     if detection is not None:

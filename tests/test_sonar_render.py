@@ -32,7 +32,7 @@ from sonar_render import (
 SURFACE_LABEL = 1
 REFLECTIVITY = np.array([0.5])
 LABELS = np.array([SURFACE_LABEL], dtype=np.uint8)
-PLAIN = dataclasses.replace(ARIS_EXPLORER_3000, psf_range_bins=0.0, psf_beams=0.0, sidelobe_level_db=None,
+PLAIN = dataclasses.replace(ARIS_EXPLORER_3000, psf_range_bins=0.0, psf_beams=0.0, detection_range_bins=0.0, sidelobe_level_db=None,
                             sidelobe_floor_db=None, speckle_looks=1.0)
 """Coherent model with no point-spread function: each cell shows its own echo."""
 INCOHERENT = dataclasses.replace(PLAIN, speckle_model="incoherent")
