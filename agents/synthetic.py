@@ -65,9 +65,10 @@ class Randomisation:
     """Share of the object's height sunk into the seafloor (objects on the platform are not buried)."""
     platform_probability: float = 0.85
     """Chance that the object stands on the turntable plate rather than on the seafloor."""
-    appearance_spread: float = 1.0
+    appearance_spread: float = 0.0
     """Scale of the per-draw randomisation of the appearance around `SyntheticConfig.appearance`
-    (`sim.appearance.SimAppearance.randomised`; 0 keeps the appearance as given)."""
+    (`sim.appearance.SimAppearance.randomised`; 0 keeps the appearance as given). Off by default:
+    at 1 the sim-only CNN scored 0.023 lower on the real training sectors (3 seeds, each lower)."""
     range_window_m: float = 0.75
     """The sonar's range window spans the target's slant range +- this."""
 

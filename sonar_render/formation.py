@@ -1,48 +1,73 @@
-"""Image formation: from the first hit of every ray to a polar sonar image and its labels.
+"""Image formation: from ray hits and secondary echo paths to a polar sonar image and its labels.
 
-The model, per ray that hits a surface inside the range window:
+Model terms, in the order they act (each with its `SonarConfig` parameters):
 
-    energy = reflectivity * ray_weight * range_gain(r) * [(1 - f) cos(i) + f cos(i)^p]
+1. Scattering, per ray that hits a surface inside the range window (and per `EchoPaths` echo):
 
-``ray_weight`` is the elevation beam pattern (normalised so a beam's rays sum to 1),
-``range_gain`` the two-way spreading and absorption with time-varied gain (`SonarConfig.range_gain`),
-``i`` the incidence angle between the ray and the surface normal. The Lambertian term is
-Lambert's cos^2 backscatter times the 1/cos(i) growth of the surface patch a ray intercepts; the
-specular lobe (share ``f``, exponent ``p``) gives the bright glints of smooth objects.
+       energy = reflectivity * ray_weight * range_gain(r) * path_gain * [(1 - f) cos(i) + f cos(s)^p]
 
-A ray stands for a small cone, and on a surface seen at incidence ``i`` that cone's footprint
-spans ``r * (d_el |n.t_el| + d_az |n.t_az|) / cos(i)`` metres of range (the sizes of the cone
-times the range slope of the surface). Its energy is spread evenly over those bins, so a grazing
-seafloor fills its range bins continuously rather than in streaks one bin per ray; a surface
-facing the sensor puts all its energy into one bin (the highlight).
+   ``ray_weight`` is the elevation beam pattern (normalised so a beam's rays sum to 1),
+   ``range_gain`` the two-way spreading and absorption with time-varied gain
+   (`SonarConfig.range_gain`), ``i`` the incidence angle. The Lambertian term is Lambert's cos^2
+   backscatter times the 1/cos(i) growth of the surface patch a ray intercepts; the specular lobe
+   (share ``f``, per geom via ``geom_specular``, exponent ``p``) gives the glints of smooth objects.
+   A rough support (plate, seafloor: f = 0) keeps returning at grazing incidence. For a bistatic
+   echo (arriving along one direction, leaving towards the sensor along another: the double
+   bounce) the diffuse cosine is the geometric mean of the two and ``s`` is the angle between the
+   normal and their bisector; monostatic, both reduce to ``i``. ``path_gain`` is 1 for a first hit.
 
-Accumulation is exact. Per-bin energies are rounded to integer multiples of a quantum (a power
-of two, 2^-51 of the frame's summed per-bin energy), so every sum below stays an integer under
-2^53 and float64 adds it without rounding. A difference image holds +e at each ray's first bin
-and -e past its last (one ``np.bincount``, one range-major image per label class, stacked); one
-``cv2.integral`` and one column difference give the running sum along range. Cells that no echo
-reaches are therefore exactly zero, with no cumulative-sum residue.
+2. Footprint. A ray stands for a small cone, and on a surface seen at incidence ``i`` that cone's
+   footprint spans ``r * (d_el |n.t_el| + d_az |n.t_az|) / cos(i)`` metres of range. Its energy is
+   spread evenly over those bins (a volume echo over its ``extent_m`` if longer), so a grazing
+   seafloor fills its range bins continuously; a surface facing the sensor puts all its energy
+   into one bin.
 
-Acoustic shadow needs no special case: a ray ends at its first hit, so nothing behind an
-object returns. An optional azimuth blur adds side-lobe leakage. The additive noise floor is
-added to the expected intensity before speckle, as the coherent sum of echo and receiver noise
-it is; speckle then multiplies each cell by an independent Gamma(looks, 1/looks) draw (looks = 1:
-exponential intensity, i.e. Rayleigh amplitude).
+3. Exact accumulation. Per-bin energies are rounded to integer multiples of a quantum (a power of
+   two, 2^-51 of the frame's summed per-bin energy), so every sum stays an integer under 2^53 and
+   float64 adds it without rounding. A difference image holds +e at each echo's first bin and -e
+   past its last (one ``np.bincount``, one range-major image per label class, stacked); one
+   ``cv2.integral`` and one column difference give the running sum along range. Cells no echo
+   reaches are exactly zero. The specular part of the echoes whose lobe matters (the glints) is
+   accumulated beside it, as the steady part of the cell's echo.
+
+4. Shadow needs no special case: a ray's first hit ends it; what lies behind an object returns
+   only through the secondary paths the caller hands in (thin shells, bounces: `EchoPaths`).
+
+5. Coherent speckle (``speckle_model='coherent'``, the ARIS default). Each cell's echo is a complex
+   amplitude: the diffuse part ``sqrt(D) * CN(0, 1)`` (random phase per cell: the sum of many
+   scatterers) plus the steady part ``sqrt(S)`` (glints, ``glint_steady_fraction`` of the
+   specular echo: Rician statistics). Before that, ``D`` gains the azimuth side lobes (a lens
+   array's leakage, ``sidelobe_level_db * 2 / k`` of each cell's echo k = 2 .. extent + 1 beams
+   out, the main lobe keeping the rest; leakage is diffuse), the far side-lobe pedestal
+   (``sidelobe_floor_db`` of the row's summed echo in every beam: the faint line a strong glint
+   draws across the fan) and the noise floor. The complex field is convolved with the separable
+   amplitude point-spread function (Gaussian main lobe ``psf_beams`` across beams, pulse response
+   ``psf_range_bins`` along range, both energy-preserving), then detected (``|.|^2``); the
+   intensities of ``speckle_looks`` independent fields are averaged (the raw range samples averaged
+   into one bin) and smoothed along range by ``detection_range_bins`` (the receiver's video
+   bandwidth). Speckle is thus correlated across beams and range by the beam and pulse response,
+   as in real frames. With speckle off, the expected intensity: (D + S) through the squared kernels.
+   ``speckle_model='incoherent'`` keeps the older model: the mean (with an intensity side-lobe blur)
+   times an independent Gamma(looks, 1/looks) draw per cell.
+
+6. Display: `intensity_to_uint8` maps ``display_floor_db`` to 0 and floor + ``display_range_db`` to
+   255, logarithmic in dB (``display_power`` 0) or linear in intensity^p (Box-Cox, p > 0).
 
 Speckle draws. Every cell gets fresh bits from the caller's generator each frame (no pool, no
-reuse across cells or frames). For looks = 1 the draw is the inverse CDF ``-ln U`` of a uniform
-``U = (k + 1/2) / 2^24`` with ``k`` 24 random bits (numpy's own float32 uniforms have the same
-24-bit grid): the distribution is the exponential to within 2^-24 in probability, with its tail
-ending at ``ln 2^25 = 17.3`` times the mean (beyond which the true tail holds 3e-8 of the mass).
-Integer looks up to `_MAX_PRODUCT_LOOKS` use ``-ln(U_1 ... U_L) / L`` (a Gamma(L) variate is a sum
-of L exponentials); other looks use numpy's ``standard_gamma``.
+reuse across cells or frames). Coherent: ``-ln U`` and a phase ``2 pi V`` from numpy's float32
+uniforms (``U = 1 - u`` on the 24-bit grid, so finite). Incoherent, looks = 1: the inverse CDF
+``-ln U`` of a uniform ``U = (k + 1/2) / 2^24`` with ``k`` 24 random bits: the distribution is the
+exponential to within 2^-24 in probability, with its tail ending at ``ln 2^25 = 17.3`` times the
+mean (beyond which the true tail holds 3e-8 of the mass). Integer looks up to `_MAX_PRODUCT_LOOKS`
+use ``-ln(U_1 ... U_L) / L`` (a Gamma(L) variate is a sum of L exponentials); other looks use
+numpy's ``standard_gamma``.
 
 Labels: each cell gets the label of whichever label class put the most echo energy into it
-(0 where no echo arrives), a per-bin ground truth of what the image shows.
+(0 where no echo arrives), a per-bin ground truth of what the image shows (before the blur).
 
 Speed: per-ray arithmetic is float32 on tables precomputed per configuration (`_ray_tables`) and
-per surface table (`_surface_tables`); per-cell work is a handful of OpenCV passes. Nothing here
-calls BLAS, so numpy's thread pool never spins beside the ray caster.
+per surface table (`_surface_tables`); per-cell work is a handful of OpenCV passes into per-thread
+scratch buffers. Nothing here calls BLAS, so numpy's thread pool never spins beside the ray caster.
 """
 
 from __future__ import annotations
