@@ -22,7 +22,8 @@ from sim.scene import SceneLabel, SonarScene
 from sim.shells import exit_distance
 from sonar_render import ARIS_EXPLORER_3000, SonarConfig, form_polar_image
 
-PLAIN = dataclasses.replace(ARIS_EXPLORER_3000, psf_range_bins=0.0, psf_beams=0.0, detection_range_bins=0.0, sidelobe_level_db=None,
+PLAIN = dataclasses.replace(ARIS_EXPLORER_3000, psf_range_bins=0.0, psf_beams=0.0, detection_range_bins=0.0,
+                            sidelobe_level_db=None,
                             sidelobe_floor_db=None, speckle_looks=1.0, speckle_enabled=False, noise_intensity=0.0,
                             elevation_jitter=False)
 """Expected images without blur: each cell shows its own echo."""
@@ -254,7 +255,8 @@ def test_the_turntable_plate_has_its_fitted_size_and_level():
     near_m, far_m = config.range_bin_centres_m[box.row_start], config.range_bin_centres_m[box.row_stop - 1]
     width_beams = box.col_stop - box.col_start
     beam_rad = math.radians(config.beam_spacing_deg)
-    assert appearance.plate_side_m / (far_m * beam_rad) - 1 <= width_beams <= appearance.plate_side_m / (near_m * beam_rad) + 1
+    side = appearance.plate_side_m
+    assert side / (far_m * beam_rad) - 1 <= width_beams <= side / (near_m * beam_rad) + 1
     assert appearance.plate_side_m / (range_m * beam_rad) == pytest.approx(47, abs=1.5)
     # ... and its range extent is foreshortened by the cosine of the grazing angle.
     range_extent = (box.row_stop - box.row_start) * config.range_bin_m

@@ -32,7 +32,8 @@ from sonar_render import (
 SURFACE_LABEL = 1
 REFLECTIVITY = np.array([0.5])
 LABELS = np.array([SURFACE_LABEL], dtype=np.uint8)
-PLAIN = dataclasses.replace(ARIS_EXPLORER_3000, psf_range_bins=0.0, psf_beams=0.0, detection_range_bins=0.0, sidelobe_level_db=None,
+PLAIN = dataclasses.replace(ARIS_EXPLORER_3000, psf_range_bins=0.0, psf_beams=0.0, detection_range_bins=0.0,
+                            sidelobe_level_db=None,
                             sidelobe_floor_db=None, speckle_looks=1.0)
 """Coherent model with no point-spread function: each cell shows its own echo."""
 INCOHERENT = dataclasses.replace(PLAIN, speckle_model="incoherent")
@@ -456,3 +457,22 @@ def test_power_display_law_matches_its_formula():
 def test_invalid_coherent_settings_name_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         dataclasses.replace(ARIS_EXPLORER_3000, **{field: value})
+
+
+def test_detection_smoothing_lowers_speckle_contrast_along_range_only():
+    # Averaging the detected intensity over neighbouring range samples is like averaging looks:
+    # the variance falls by the kernel's sum of squares, and only range samples become correlated.
+    from sonar_render.formation import _gaussian_amplitude_kernel
+
+    config = dataclasses.replace(PLAIN, detection_range_bins=1.0)
+    kernel = _gaussian_amplitude_kernel(1.0).astype(np.float64) ** 2  # sums to 1
+    rng = np.random.default_rng(9)
+    speckle = np.stack([form_polar_image(config, no_hits(config), REFLECTIVITY, LABELS, rng).intensity
+                        for _ in range(3)]).astype(np.float64) / config.noise_intensity
+    assert speckle.mean() == pytest.approx(1.0, abs=0.03)
+    assert speckle.var() == pytest.approx(np.sum(kernel**2), abs=0.03)
+    flat = speckle - speckle.mean()
+    along_range = np.mean(flat[:, 1:] * flat[:, :-1]) / flat.var()
+    across_beams = np.mean(flat[:, :, 1:] * flat[:, :, :-1]) / flat.var()
+    assert along_range == pytest.approx(np.sum(kernel[1:] * kernel[:-1]) / np.sum(kernel**2), abs=0.03)
+    assert abs(across_beams) < 0.02

@@ -91,42 +91,33 @@
       <geom class="sonar" type="cylinder" size="0.042 0.008" pos="0 0 0.128" material="metal"/>
     </body>
 
-    <!-- Car tyre, upright (axis along y): a ring of 32 cylinder segments 0.64 m across and 0.16 m wide,
-         so its sidewalls are flat (the real frames show it lying flat, i.e. the sideways pose: a
-         bright near tread, a dim top, the far inner wall as a thin arc). -->
+    <!-- Car tyre, upright (axis along y): a ring of 24 capsules, 0.64 m across, 0.2 m wide (the real
+         frames show it lying flat, i.e. the sideways pose). -->
     <body name="debris/large-tire" mocap="true" childclass="fls">
-      <geom class="sonar" type="cylinder" fromto="0.260 -0.08 0.320 0.260 0.08 0.320" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.255 -0.08 0.371 0.255 0.08 0.371" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.240 -0.08 0.419 0.240 0.08 0.419" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.216 -0.08 0.464 0.216 0.08 0.464" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.184 -0.08 0.504 0.184 0.08 0.504" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.144 -0.08 0.536 0.144 0.08 0.536" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.099 -0.08 0.560 0.099 0.08 0.560" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.051 -0.08 0.575 0.051 0.08 0.575" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.000 -0.08 0.580 0.000 0.08 0.580" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.051 -0.08 0.575 -0.051 0.08 0.575" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.099 -0.08 0.560 -0.099 0.08 0.560" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.144 -0.08 0.536 -0.144 0.08 0.536" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.184 -0.08 0.504 -0.184 0.08 0.504" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.216 -0.08 0.464 -0.216 0.08 0.464" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.240 -0.08 0.419 -0.240 0.08 0.419" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.255 -0.08 0.371 -0.255 0.08 0.371" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.260 -0.08 0.320 -0.260 0.08 0.320" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.255 -0.08 0.269 -0.255 0.08 0.269" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.240 -0.08 0.221 -0.240 0.08 0.221" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.216 -0.08 0.176 -0.216 0.08 0.176" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.184 -0.08 0.136 -0.184 0.08 0.136" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.144 -0.08 0.104 -0.144 0.08 0.104" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.099 -0.08 0.080 -0.099 0.08 0.080" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.051 -0.08 0.065 -0.051 0.08 0.065" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.000 -0.08 0.060 -0.000 0.08 0.060" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.051 -0.08 0.065 0.051 0.08 0.065" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.099 -0.08 0.080 0.099 0.08 0.080" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.144 -0.08 0.104 0.144 0.08 0.104" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.184 -0.08 0.136 0.184 0.08 0.136" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.216 -0.08 0.176 0.216 0.08 0.176" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.240 -0.08 0.221 0.240 0.08 0.221" size="0.06" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.255 -0.08 0.269 0.255 0.08 0.269" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.260 -0.04 0.320 0.260 0.04 0.320" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.251 -0.04 0.387 0.251 0.04 0.387" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.225 -0.04 0.450 0.225 0.04 0.450" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.184 -0.04 0.504 0.184 0.04 0.504" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.130 -0.04 0.545 0.130 0.04 0.545" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.067 -0.04 0.571 0.067 0.04 0.571" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.000 -0.04 0.580 0.000 0.04 0.580" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.067 -0.04 0.571 -0.067 0.04 0.571" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.130 -0.04 0.545 -0.130 0.04 0.545" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.184 -0.04 0.504 -0.184 0.04 0.504" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.225 -0.04 0.450 -0.225 0.04 0.450" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.251 -0.04 0.387 -0.251 0.04 0.387" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.260 -0.04 0.320 -0.260 0.04 0.320" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.251 -0.04 0.253 -0.251 0.04 0.253" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.225 -0.04 0.190 -0.225 0.04 0.190" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.184 -0.04 0.136 -0.184 0.04 0.136" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.130 -0.04 0.095 -0.130 0.04 0.095" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.067 -0.04 0.069 -0.067 0.04 0.069" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.000 -0.04 0.060 -0.000 0.04 0.060" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.067 -0.04 0.069 0.067 0.04 0.069" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.130 -0.04 0.095 0.130 0.04 0.095" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.184 -0.04 0.136 0.184 0.04 0.136" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.225 -0.04 0.190 0.225 0.04 0.190" size="0.06" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.251 -0.04 0.253 0.251 0.04 0.253" size="0.06" material="rubber"/>
     </body>
 
     <body name="debris/metal-bottle" mocap="true" childclass="fls">
@@ -184,35 +175,30 @@
     </body>
 
     <!-- Wheelbarrow wheel lying flat (the real "standing" frames show the same ring at every aspect):
-         a tyre of 24 vertical cylinder segments 0.26 m across (flat sidewalls), a thin steel rim
-         disc and a hub. -->
+         a tyre of 20 vertical capsules 0.26 m across, a thin steel rim disc and a hub. -->
     <body name="debris/small-tire" mocap="true" childclass="fls">
-      <geom class="sonar" type="cylinder" fromto="0.100 0.000 0.000 0.100 0.000 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.097 0.026 0.000 0.097 0.026 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.087 0.050 0.000 0.087 0.050 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.071 0.071 0.000 0.071 0.071 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.050 0.087 0.000 0.050 0.087 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.026 0.097 0.000 0.026 0.097 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.000 0.100 0.000 0.000 0.100 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.026 0.097 0.000 -0.026 0.097 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.050 0.087 0.000 -0.050 0.087 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.071 0.071 0.000 -0.071 0.071 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.087 0.050 0.000 -0.087 0.050 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.097 0.026 0.000 -0.097 0.026 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.100 0.000 0.000 -0.100 0.000 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.097 -0.026 0.000 -0.097 -0.026 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.087 -0.050 0.000 -0.087 -0.050 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.071 -0.071 0.000 -0.071 -0.071 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.050 -0.087 0.000 -0.050 -0.087 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.026 -0.097 0.000 -0.026 -0.097 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="-0.000 -0.100 0.000 -0.000 -0.100 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.026 -0.097 0.000 0.026 -0.097 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.050 -0.087 0.000 0.050 -0.087 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.071 -0.071 0.000 0.071 -0.071 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.087 -0.050 0.000 0.087 -0.050 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" fromto="0.097 -0.026 0.000 0.097 -0.026 0.075" size="0.03" material="rubber"/>
-      <geom class="sonar" type="cylinder" size="0.075 0.003" pos="0 0 0.04" material="metal"/>
-      <geom class="sonar" type="cylinder" size="0.025 0.04" pos="0 0 0.04" material="metal"/>
+      <geom class="sonar" type="capsule" fromto="0.100 0.000 0.030 0.100 0.000 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.095 0.031 0.030 0.095 0.031 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.081 0.059 0.030 0.081 0.059 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.059 0.081 0.030 0.059 0.081 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.031 0.095 0.030 0.031 0.095 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.000 0.100 0.030 0.000 0.100 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.031 0.095 0.030 -0.031 0.095 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.059 0.081 0.030 -0.059 0.081 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.081 0.059 0.030 -0.081 0.059 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.095 0.031 0.030 -0.095 0.031 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.100 0.000 0.030 -0.100 0.000 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.095 -0.031 0.030 -0.095 -0.031 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.081 -0.059 0.030 -0.081 -0.059 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.059 -0.081 0.030 -0.059 -0.081 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.031 -0.095 0.030 -0.031 -0.095 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="-0.000 -0.100 0.030 -0.000 -0.100 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.031 -0.095 0.030 0.031 -0.095 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.059 -0.081 0.030 0.059 -0.081 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.081 -0.059 0.030 0.081 -0.059 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="capsule" fromto="0.095 -0.031 0.030 0.095 -0.031 0.060" size="0.03" material="rubber"/>
+      <geom class="sonar" type="cylinder" size="0.075 0.003" pos="0 0 0.045" material="metal"/>
+      <geom class="sonar" type="cylinder" size="0.025 0.04" pos="0 0 0.045" material="metal"/>
     </body>
 
     <!-- Flanged gate valve, 0.3 m across the flanges, with a 0.2 m stem and a 0.3 m lever on top. -->
