@@ -63,8 +63,11 @@ class Randomisation:
     """Uniform size factor of the object."""
     burial_fraction: tuple[float, float] = (0.0, 0.25)
     """Share of the object's height sunk into the seafloor (objects on the platform are not buried)."""
-    platform_probability: float = 0.85
-    """Chance that the object stands on the turntable plate rather than on the seafloor."""
+    platform_probability: float = 0.6
+    """Chance that the object stands on the turntable plate rather than on the seafloor (objects the
+    real recordings show without the plate, the valve, never stand on it; drawing the others off it
+    often enough keeps a dark floor from becoming a cue for those: 0.6 scored 0.022 above 0.85 on
+    the real training sectors, 3 seeds, each higher)."""
     appearance_spread: float = 0.0
     """Scale of the per-draw randomisation of the appearance around `SyntheticConfig.appearance`
     (`sim.appearance.SimAppearance.randomised`; 0 keeps the appearance as given). Off by default:

@@ -59,7 +59,7 @@ def shell_paths(
     """
     config: SonarConfig = caster.config
     transmission = np.take(geom_transmission, hits.geom_id)
-    rays = np.flatnonzero((transmission > 0) & (hits.distance_m > 0) & (hits.distance_m < config.range_max_m))
+    rays = np.flatnonzero(transmission > 0)  # id -1 reads 0; the caster's cutoff is the window's end
     if rays.size == 0:
         return []
     origin = caster.origin.copy()
@@ -110,17 +110,21 @@ def bounce_paths(
     is_target: np.ndarray,
     target_centre: np.ndarray,
     radius_m: float,
+    half_extent_m: float | None = None,
 ) -> EchoPaths | None:
     """Object-support double-bounce echoes (see the module docstring).
 
     support_top_m: world height of the support's top plane; support_body_id: excluded from the
     mirrored cast (so the bounced rays pass up through the plate from below); is_target: per geom
     id, with an extra last entry (False) for id -1; only support hits within `radius_m` (horizontal)
-    of `target_centre` are bounced.
+    in front of `target_centre` are bounced, in a strip `half_extent_m` to either side of the line
+    of sight (None: the radius) from that far behind the centre to `radius_m` in front.
     """
     config: SonarConfig = caster.config
     if bounce <= 0:
         return None
+    if half_extent_m is None:
+        half_extent_m = radius_m
     distance = hits.distance_m
     origin = caster.origin.copy()
     # Cheap preselection: the beams that can see the disc around the target (rays are beam-major,
@@ -129,20 +133,28 @@ def bounce_paths(
     centre_range = float(np.linalg.norm(offset))
     local = offset @ rotation
     bearing = math.degrees(math.atan2(-local[1], local[0]))
-    half_width = math.degrees(math.asin(min(1.0, radius_m / max(math.hypot(local[0], local[1]), 1e-9))))
+    half_width = math.degrees(math.asin(min(1.0, half_extent_m / max(math.hypot(local[0], local[1]), 1e-9))))
     first_beam = int(np.clip(np.floor((bearing - half_width + 0.5 * config.azimuth_fov_deg) / config.beam_spacing_deg),
                              0, config.num_beams))
     stop_beam = int(np.clip(np.ceil((bearing + half_width + 0.5 * config.azimuth_fov_deg) / config.beam_spacing_deg) + 1,
                             0, config.num_beams))
     per_beam = config.rays_per_beam * config.elevation_rays
     window = slice(first_beam * per_beam, stop_beam * per_beam)
-    on_support = (hits.geom_id[window] == support_geom_id) & (np.abs(distance[window] - centre_range) <= radius_m)
+    band = distance[window] - centre_range
+    on_support = (hits.geom_id[window] == support_geom_id) & (band >= -radius_m) & (band <= half_extent_m)
     rays = np.flatnonzero(on_support) + first_beam * per_beam
     if rays.size == 0:
         return None
     directions = caster.world_directions[rays]
     points = origin + directions * distance[rays, None]
-    near = np.hypot(points[:, 0] - target_centre[0], points[:, 1] - target_centre[1]) <= radius_m
+    dx, dy = points[:, 0] - target_centre[0], points[:, 1] - target_centre[1]
+    # The bounced ray rises away from the sensor in the same vertical plane, so only support points
+    # in a strip in front of the target (as wide as the target, from its far side to `radius_m`
+    # towards the sensor) can send it onto the target.
+    towards = -offset[:2] / max(float(np.hypot(offset[0], offset[1])), 1e-9)
+    along = dx * towards[0] + dy * towards[1]
+    across = dx * towards[1] - dy * towards[0]
+    near = (along >= -half_extent_m) & (along <= radius_m) & (np.abs(across) <= half_extent_m)
     rays, directions = rays[near], directions[near]
     if rays.size == 0:
         return None
@@ -186,3 +198,26 @@ def bounce_radius_m(half_extent_m: float, height_m: float, tilt_deg: float) -> f
     """How far from the target's centre support hits can bounce onto it: its half extent plus the
     run of a ray that rises from the support to the target's top at the look's grazing angle."""
     return half_extent_m + height_m / max(math.tan(math.radians(tilt_deg)), 0.05)
+
+
+def merge_paths(paths: list[EchoPaths], config: SonarConfig) -> list[EchoPaths]:
+    """One `EchoPaths` holding all of `paths` (monostatic ones written as bistatic along their rays,
+    which the formation treats identically), so the formation handles them in one pass."""
+    paths = [p for p in paths if p is not None and p.count]
+    if len(paths) <= 1:
+        return paths
+    columns: dict[str, list[np.ndarray]] = {name: [] for name in (
+        "ray_index", "range_m", "normal", "geom_id", "path_gain", "incident", "scattered", "beam", "extent_m")}
+    for path in paths:
+        rays = path.ray_index
+        columns["ray_index"].append(rays)
+        columns["range_m"].append(path.range_m)
+        columns["normal"].append(path.normal)
+        columns["geom_id"].append(path.geom_id)
+        columns["path_gain"].append(path.path_gain)
+        direction = config.ray_directions[rays]
+        columns["incident"].append(direction if path.incident is None else path.incident)
+        columns["scattered"].append(-direction if path.scattered is None else path.scattered)
+        columns["beam"].append(config.ray_beam_index[rays] if path.beam is None else path.beam)
+        columns["extent_m"].append(np.zeros(path.count) if path.extent_m is None else path.extent_m)
+    return [EchoPaths(**{name: np.concatenate(parts) for name, parts in columns.items()})]

@@ -143,6 +143,7 @@ class FlsPhysics:
         }
         self._standing_bounds = {name: self._body_frame_bounds(name) for name in self._debris_body_ids}
         self.plate_geom_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, PLATE_GEOM_NAME)
+        self._heights: dict[tuple[str, str], float] = {}
         mujoco.mj_forward(self.model, self.data)
         # The sonar site's offset in the UUV frame, after the tilt (fixed for the model's life).
         self._sonar_offset_in_uuv = self._site_offset_in_uuv()
@@ -239,6 +240,9 @@ class FlsPhysics:
         return float(self.model.geom_pos[self.plate_geom_id][2] + self.model.geom_size[self.plate_geom_id][2])
 
     def debris_height_m(self, name: str, pose: str) -> float:
-        """Height of the object's bounding box when resting in `pose`."""
-        low, high = self.debris_world_bounds(name, self.debris_orientation(name, 0.0, pose))
-        return float(high[2] - low[2])
+        """Height of the object's bounding box when resting in `pose` (yaw does not change it)."""
+        key = (name, pose)
+        if key not in self._heights:
+            low, high = self.debris_world_bounds(name, self.debris_orientation(name, 0.0, pose))
+            self._heights[key] = float(high[2] - low[2])
+        return self._heights[key]

@@ -39,7 +39,7 @@ from pathlib import Path
 
 from sim.appearance import SimAppearance
 from sim.catalogue import PLATFORM_NAME, STANDING, debris_spec
-from sim.multipath import bounce_paths, bounce_radius_m, shell_paths
+from sim.multipath import bounce_paths, bounce_radius_m, merge_paths, shell_paths
 from sim.physics import SCENE_PATH, SONAR_GEOM_GROUP, FlsPhysics
 from sim.raycast import SonarRayCaster
 from sonar_render import (
@@ -378,8 +378,8 @@ class SonarScene:
         hits = target.caster.cast(target.physics.sonar_position, rotation, rng)
         geom_labels = target.geom_labels
         paths = self.echo_paths(target, object_name, hits, rotation)
-        polar = form_polar_image(self.config, hits, target.geom_reflectivity, geom_labels, rng, paths,
-                                 target.geom_specular)
+        polar = form_polar_image(self.config, hits, target.geom_reflectivity, geom_labels, rng,
+                                 merge_paths(paths, self.config), target.geom_specular)
         polar_u8 = intensity_to_uint8(self.config, polar.intensity)
 
         # Geom ids are >= -1; index -1 reads the table's last entry, a "not the target" slot.
@@ -420,9 +420,9 @@ class SonarScene:
                 top = float(physics.data.geom_xpos[geom][2] + physics.model.geom_size[geom][2])
             height = float(physics.debris_height_m(object_name, STANDING))
             radius = bounce_radius_m(target.target_radius_m, height, self.sonar_tilt_deg)
+            centre = physics.data.geom_xpos[physics.debris_geom_ids(object_name)].mean(axis=0)
             bounced = bounce_paths(target.caster, hits, rotation, geom, target.support_body_id, top, target.bounce,
-                                   target.is_target, physics.data.geom_xpos[physics.debris_geom_ids(object_name)].mean(axis=0),
-                                   radius)
+                                   target.is_target, centre, radius, target.target_radius_m)
             if bounced is not None:
                 paths.append(bounced)
         return paths

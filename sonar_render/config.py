@@ -48,7 +48,7 @@ class SonarConfig:
     """End of the range window (the last bin's far edge)."""
     num_range_bins: int = 512
     """Range samples, i.e. rows of the polar image (row 0 is nearest)."""
-    elevation_rays: int = 64
+    elevation_rays: int = 48
     """Rays sampling each beam across its elevation aperture."""
     rays_per_beam: int = 2
     """Sub-beam rays sampling each beam across its azimuth width."""

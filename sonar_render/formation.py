@@ -54,8 +54,8 @@ Model terms, in the order they act (each with its `SonarConfig` parameters):
    255, logarithmic in dB (``display_power`` 0) or linear in intensity^p (Box-Cox, p > 0).
 
 Speckle draws. Every cell gets fresh bits from the caller's generator each frame (no pool, no
-reuse across cells or frames). Coherent: ``-ln U`` and a phase ``2 pi V`` from numpy's float32
-uniforms (``U = 1 - u`` on the 24-bit grid, so finite). Incoherent, looks = 1: the inverse CDF
+reuse across cells or frames). Coherent: ``-ln U`` and a phase ``2 pi V`` from 16-bit uniforms,
+four per 64-bit word (`_rayleigh_phasor`). Incoherent, looks = 1: the inverse CDF
 ``-ln U`` of a uniform ``U = (k + 1/2) / 2^24`` with ``k`` 24 random bits: the distribution is the
 exponential to within 2^-24 in probability, with its tail ending at ``ln 2^25 = 17.3`` times the
 mean (beyond which the true tail holds 3e-8 of the mass). Integer looks up to `_MAX_PRODUCT_LOOKS`
@@ -652,15 +652,25 @@ def _rayleigh_phasor(rng: np.random.Generator, minus_log_u: np.ndarray, phase: n
     """Fill `minus_log_u` with -ln U and `phase` with 2 pi V, U and V independent uniforms (float32,
     in place): sqrt(-ln U) exp(i 2 pi V) is a unit circular complex Gaussian (Box-Muller).
 
-    numpy's float32 uniforms u lie on the grid k / 2^24, k in [0, 2^24); U = 1 - u is exact and in
-    (0, 1], so -ln U is finite (at most 24 ln 2 = 16.6: the exponential's tail beyond holds 6e-8).
+    U and V lie on the 16-bit grid (k + 1/2) / 2^16, four per 64-bit word of the generator: the
+    exponential -ln U is exact to within 2^-16 in probability and its tail ends at ln 2^17 = 11.8
+    times the mean (beyond which the true tail holds 8e-6 of the mass); 2^16 phases are far finer
+    than any interference the point-spread function can resolve. (The 24-bit draws of the
+    incoherent model cost twice the generator time per cell, and the coherent model draws two
+    numbers per cell per look.)
     """
-    rng.random(dtype=np.float32, out=minus_log_u)
-    np.subtract(np.float32(1.0), minus_log_u, out=minus_log_u)
+    shape = minus_log_u.shape
+    count = shape[0] * shape[1]
+    halves = rng.bit_generator.random_raw((count + 1) // 2).view(np.uint16)
+    cv2.add(halves[:count].reshape(shape), 0.5, dst=minus_log_u, dtype=cv2.CV_32F)
     cv2.log(minus_log_u, dst=minus_log_u)
-    np.negative(minus_log_u, out=minus_log_u)
-    rng.random(dtype=np.float32, out=phase)
-    np.multiply(phase, np.float32(2.0 * math.pi), out=phase)
+    cv2.subtract(_PHASOR_BITS * math.log(2.0), minus_log_u, dst=minus_log_u)  # -ln((k + 1/2) / 2^16)
+    cv2.add(halves[count : 2 * count].reshape(shape), 0.5, dst=phase, dtype=cv2.CV_32F)
+    cv2.multiply(phase, 2.0 * math.pi / 2**_PHASOR_BITS, dst=phase)
+
+
+_PHASOR_BITS = 16
+"""Bits per uniform of the coherent speckle's draws."""
 
 
 def _coherent_image(
@@ -803,7 +813,11 @@ def _power_to_uint8(config: SonarConfig, grid: np.ndarray) -> np.ndarray:
     white_p = 10.0 ** (p * (config.display_floor_db + config.display_range_db) / 10.0)
     scale = 255.0 / (white_p - floor_p)
     offset = -floor_p * scale
-    powered = cv2.pow(np.maximum(grid, np.float32(0.0)), p)
+    # I^p as exp(p ln I) (two SIMD passes, faster than cv2.pow); ln of I <= 0 is -inf or NaN, whose
+    # exp is 0 or NaN, and the floor clamp below maps both to level 0.
+    powered = cv2.log(grid)
+    powered *= np.float32(p)
+    cv2.exp(powered, dst=powered)
     np.fmax(powered, np.float32((0.25 - offset) / scale), out=powered)  # level >= 1/4 before |.|; NaN -> floor
     return cv2.convertScaleAbs(powered, alpha=scale, beta=offset - 0.5)
 

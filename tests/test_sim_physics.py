@@ -318,3 +318,21 @@ def test_transmission_lets_the_plate_show_through_a_plastic_object():
     # The target's own echo gains its back walls.
     target_rows = [np.flatnonzero((f.labels == SceneLabel.TARGET).any(axis=1)) for f in frames]
     assert target_rows[1].max() > target_rows[0].max()
+
+
+def test_merged_echo_paths_form_the_same_image():
+    # The scene hands the formation one bistatic set; written that way, monostatic echoes are the same.
+    from sim.multipath import merge_paths
+
+    scene = SonarScene(dataclasses.replace(ARIS_EXPLORER_3000, speckle_enabled=False))
+    scene.render("glass-jar", 0.0, 2.0, 30.0, np.random.default_rng(0), on_platform=True)
+    target = scene.target_model("glass-jar", True)
+    rotation = target.physics.sonar_rotation
+    hits = target.caster.cast(target.physics.sonar_position, rotation, np.random.default_rng(1))
+    paths = scene.echo_paths(target, "glass-jar", hits, rotation)
+    assert len(paths) == 2 and paths[0].incident is None and paths[1].incident is not None
+    merged = merge_paths(paths, scene.config)
+    assert len(merged) == 1 and merged[0].count == sum(p.count for p in paths)
+    images = [form_polar_image(scene.config, hits, target.geom_reflectivity, target.geom_labels,
+                               np.random.default_rng(2), p, target.geom_specular).intensity for p in (paths, merged)]
+    assert np.allclose(images[0], images[1], rtol=1e-4, atol=1e-9)
