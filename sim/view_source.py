@@ -3,9 +3,14 @@
 It plays the part the real turntable frames play for the recognition stack (GUIDE, "view source
 protocol"): given a target, a viewpoint angle and a generator it returns a sonar image and, since
 the scene is known, the true aspect. The image is cut out of the rendered fan around the target
-like the real dataset's ``object`` crops: the crop box is the target's fan-label box grown by a
-margin proportional to its size, at least ``min_crop_px`` on a side, with its centre and sides
-jittered from the generator (the real crops were drawn by hand and are not tight). What happens
+like the real dataset's ``object`` crops. By default (``CropSpec.fixed``) the crop has the size the
+real crops of that object have, in beam widths at the target's range (`SimAppearance` crop sizes,
+measured on the real training sectors), centred on the target's centre: like the real crops, drawn
+once per sequence, it does not shrink around the echo of each look, so an object keeps its scale
+across a rotation and the plate around it fills the rest. Otherwise the crop box is the target's
+fan-label box grown by a margin proportional to its size, at least ``min_crop_px`` on a side.
+Either way its centre and sides are jittered from the generator (the real crops were drawn by hand
+and are not centred exactly). What happens
 next (preprocessing, CNN, orientation, belief) lives in ``models``/``agents``; nothing here knows
 of torch.
 
@@ -20,9 +25,15 @@ import math
 
 import numpy as np
 
+from sim.appearance import SimAppearance
 from sim.catalogue import STANDING
 from sim.scene import DEFAULT_STANDOFF_M, SceneLabel, SonarFrame, SonarScene, TargetLayout
-from sonar_render import label_box
+from sonar_render import ARIS_EXPLORER_3000, SonarConfig, label_box
+
+REAL_SLANT_RANGE_M = 2.4
+"""Slant range of the real turntable recordings: a 0.6 m car tyre spans about 65 beam widths."""
+REAL_TILT_DEG = 40.0
+"""Grazing angle of the real recordings: the square plate's range extent is 0.74 of its width."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +58,9 @@ class SimTarget:
 class CropSpec:
     """How a look is cut out of the fan around the target."""
 
+    fixed: bool = True
+    """Crop at the object's real crop size (beam widths at its range, from the scene's appearance),
+    centred on the target's centre; False: grow the target's echo box by ``margin_fraction``."""
     margin_fraction: float = 0.15
     """Margin on each side, as a fraction of the target box's size on that axis."""
     min_crop_px: int = 24
@@ -130,13 +144,27 @@ class SimViewSource:
         col, row = fan.range_azimuth_to_pixel(np.asarray(frame.meta["target_centre_range_m"]), np.asarray(0.0))
         return float(row), float(col), 0.0, 0.0
 
+    def _fixed_extent(self, frame: SonarFrame) -> tuple[float, float, float, float]:
+        """Centre (row, col) of the target's centre in the fan and the object's real crop size (px)."""
+        fan = self.scene.fan
+        range_m = float(frame.meta["target_centre_range_m"])
+        col, row = fan.range_azimuth_to_pixel(np.asarray(range_m), np.asarray(frame.meta["target_centre_azimuth_deg"]))
+        look = self.scene.appearance.object(frame.meta["object"])
+        beam_px = range_m * math.radians(self.scene.config.beam_spacing_deg) / fan.metres_per_px
+        return float(row), float(col), look.crop_height_beams * beam_px, look.crop_width_beams * beam_px
+
     def _crop_box(self, frame: SonarFrame, rng: np.random.Generator) -> tuple[int, int, int, int]:
-        centre_row, centre_col, rows, cols = self._target_extent(frame)
         spec = self.crop
+        if spec.fixed:
+            centre_row, centre_col, rows, cols = self._fixed_extent(frame)
+            margin = 0.0
+        else:
+            centre_row, centre_col, rows, cols = self._target_extent(frame)
+            margin = spec.margin_fraction
         height, width = frame.fan.shape
         sides = []
         for size, limit in ((rows, height), (cols, width)):
-            side = max(size * (1.0 + 2.0 * spec.margin_fraction), float(spec.min_crop_px))
+            side = max(size * (1.0 + 2.0 * margin), float(spec.min_crop_px))
             side *= 1.0 + rng.uniform(-spec.jitter_fraction, spec.jitter_fraction)
             sides.append(int(min(max(round(side), 2), limit)))
         box = []
@@ -145,3 +173,25 @@ class SimViewSource:
             start = int(np.clip(math.floor(centre - 0.5 * side), 0, limit - side))
             box += [start, start + side]
         return tuple(box)
+
+
+def turntable_view_source(
+    appearance: SimAppearance | None = None,
+    sonar: SonarConfig = ARIS_EXPLORER_3000,
+    slant_range_m: float = REAL_SLANT_RANGE_M,
+    tilt_deg: float = REAL_TILT_DEG,
+    window_m: float = 0.75,
+    fan_width_px: int = 480,
+    crop: CropSpec | None = None,
+) -> tuple[SimViewSource, float]:
+    """A view source in the real recordings' geometry, and the viewpoint circle's radius.
+
+    The sonar (with the appearance's formation and display parameters) looks down at `tilt_deg`
+    from `slant_range_m`, its range window `window_m` either side of the target and its fan
+    `fan_width_px` wide (about 3 mm pixels, beams about 2.9 px, like the real crops).
+    """
+    appearance = appearance if appearance is not None else SimAppearance()
+    config = dataclasses.replace(appearance.sonar_config(sonar), range_min_m=max(slant_range_m - window_m, 0.1),
+                                 range_max_m=slant_range_m + window_m, fan_width_px=fan_width_px)
+    scene = SonarScene(config, appearance=appearance, sonar_tilt_deg=tilt_deg)
+    return SimViewSource(scene, crop), slant_range_m * math.cos(math.radians(tilt_deg))

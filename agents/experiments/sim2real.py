@@ -5,7 +5,7 @@ frames (even sectors, guard bands dropped; models/splits.py):
 
 - ``real_only`` at k: a fresh CNN trained on k real images per object, drawn from the training
   (odd) sectors of that object's sequences, for k in ``shots`` (``all``: every training frame);
-- ``sim_only``: a CNN trained on a domain-randomised synthetic set alone (agents/synthetic.py);
+- ``sim_only``: a CNN trained on a domain-randomised synthetic set alone (agents/simdata/synthetic.py);
 - ``sim_pretrained`` at k: that sim CNN fine-tuned on the same k real images as ``real_only``.
 
 Every fit runs a fixed number of optimiser steps (no early stopping, so no test or validation

@@ -28,24 +28,17 @@ import numpy as np
 
 from agents.recording.images import SonarImages, TurntableImages
 from agents.recording.world import World, scene_world, viewpoint_azimuths_deg
-from agents.simdata.synthetic import (MANIFEST_NAME, Randomisation, SceneDraw, SyntheticConfig, draw_tag,
+from agents.simdata.synthetic import (MANIFEST_NAME, SceneDraw, SyntheticConfig, draw_tag,
                                       draw_view_source, MAX_DRAWS)
 from models.errors import ActiveFLSError
 from models.look_table import LookTable
-from sim.view_source import CropSpec, SimTarget, SimViewSource
+from sim.view_source import SimTarget, SimViewSource
 
 _FRAME_NAME = re.compile(r"object-(?P<pose>[a-z]+?)(?P<tag>[a-z]{2})-frame-(?P<index>\d+)\.png$")
 
 
 class SimSceneError(ActiveFLSError, ValueError):
     """A sim look table's frames cannot be traced back to their synthetic set."""
-
-
-def config_from_json(data: dict) -> SyntheticConfig:
-    """The :class:`SyntheticConfig` a manifest's ``config`` was written from."""
-    randomisation = {k: tuple(v) if isinstance(v, list) else v for k, v in data["randomisation"].items()}
-    return SyntheticConfig(**{**data, "objects": tuple(data["objects"]), "crop": CropSpec(**data["crop"]),
-                              "randomisation": Randomisation(**randomisation)})
 
 
 def draw_from_json(data: dict) -> SceneDraw:
@@ -108,7 +101,7 @@ class SimScenes:
             raise SimSceneError(f"{bad} is not named like a synthetic frame (object-<pose><tag>-frame-NNN.png)")
         folder = paths[0].parent.parent
         manifest = _manifest(str(folder))
-        config = config_from_json(manifest["config"])
+        config = SyntheticConfig.from_json(manifest["config"])
         if config.config_hash != manifest.get("config_hash"):
             raise SimSceneError(f"{folder / MANIFEST_NAME}: its config does not hash to its config_hash")
         object_name = paths[0].parent.name

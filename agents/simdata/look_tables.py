@@ -3,7 +3,7 @@
 A sim episode needs the same thing a real one does: per target sequence, CNN posteriors and
 orientations of frames over a full rotation, partitioned by the sector protocol. So a sim look
 table is the look table (models/look_table_builder.py) of a synthetic dataset
-(agents/synthetic.py) rendered once under ``<root>/synthetic-<config hash>`` and reused. The table
+(agents/simdata/synthetic.py) rendered once under ``<root>/synthetic-<config hash>`` and reused. The table
 is cached next to the CNN, keyed by the checkpoint and the synthetic set's manifest. If the CNN
 was trained on that very set, its training frames get out-of-fold posteriors as usual;
 otherwise (a real CNN looking at sim targets) its deployed posteriors answer for every frame.

@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 from agents.executors import Executor, LocalExecutor
 from models.io import LOCK_NAME, exclusive_lock, write_atomic
+from sim.appearance import SimAppearance
 from sim.catalogue import DEBRIS_NAMES, debris_spec
 from sim.scene import SonarScene, TargetLayout
 from sim.view_source import CropSpec, SimTarget, SimViewSource
@@ -44,25 +45,35 @@ MAX_DRAWS = len(_TAG_LETTERS) ** 2
 class Randomisation:
     """Ranges of the per-draw domain randomisation (uniform unless said otherwise)."""
 
-    distance_m: tuple[float, float] = (1.5, 3.0)
-    """Horizontal distance from the sonar to the target."""
-    tilt_deg: tuple[float, float] = (15.0, 35.0)
-    """Downward tilt of the sonar head."""
-    gain_db: tuple[float, float] = (-6.0, 6.0)
+    distance_m: tuple[float, float] = (1.5, 2.2)
+    """Horizontal distance from the sonar to the target (real frames: about 2.4 m slant range, from
+    the beam widths a known object spans)."""
+    tilt_deg: tuple[float, float] = (32.0, 46.0)
+    """Downward tilt of the sonar head (real frames: the square plate's range extent is 0.74 of its
+    width, a grazing angle of about 42 deg)."""
+    gain_db: tuple[float, float] = (-3.0, 3.0)
     """Receiver gain change: shifts the 8-bit display window."""
     noise_factor: tuple[float, float] = (0.3, 3.0)
     """Factor on the noise floor (log-uniform)."""
     speckle_looks: tuple[float, float] = (0.7, 2.0)
-    """Speckle looks (1 = Rayleigh amplitude; more looks = weaker speckle)."""
-    seafloor_reflectivity: tuple[float, float] = (0.1, 0.4)
+    """Speckle looks (1 = Rayleigh amplitude; more looks = weaker speckle); incoherent speckle model
+    only (the coherent model is single-look, its correlation set by the point-spread function)."""
+    seafloor_reflectivity: tuple[float, float] = (0.017, 0.055)
     """Backscatter of the sediment."""
     object_scale: tuple[float, float] = (0.85, 1.15)
     """Uniform size factor of the object."""
     burial_fraction: tuple[float, float] = (0.0, 0.25)
     """Share of the object's height sunk into the seafloor (objects on the platform are not buried)."""
-    platform_probability: float = 0.5
-    """Chance that the object stands on the turntable disc rather than on the seafloor."""
-    range_window_m: float = 1.0
+    platform_probability: float = 0.6
+    """Chance that the object stands on the turntable plate rather than on the seafloor (objects the
+    real recordings show without the plate, the valve, never stand on it; drawing the others off it
+    often enough keeps a dark floor from becoming a cue for those: 0.6 scored 0.022 above 0.85 on
+    the real training sectors, 3 seeds, each higher)."""
+    appearance_spread: float = 0.0
+    """Scale of the per-draw randomisation of the appearance around `SyntheticConfig.appearance`
+    (`sim.appearance.SimAppearance.randomised`; 0 keeps the appearance as given). Off by default:
+    at 1 the sim-only CNN scored 0.023 lower on the real training sectors (3 seeds, each lower)."""
+    range_window_m: float = 0.75
     """The sonar's range window spans the target's slant range +- this."""
 
     def __post_init__(self) -> None:
@@ -86,12 +97,15 @@ class SyntheticConfig:
     """Catalogue objects to render."""
     sonar: str = "aris"
     """Sonar preset (sonar_render.PRESETS)."""
-    fan_width_px: int = 512
-    """Fan image width; with the 2 m range window this gives about 2-4 mm pixels, like the real crops."""
+    fan_width_px: int = 480
+    """Fan image width; with the 1.5 m range window this gives about 3 mm pixels and beams about 2.9 px
+    wide, like the real crops (2.75 px)."""
     crop: CropSpec = dataclasses.field(default_factory=CropSpec)
     """How looks are cut out around the target."""
     randomisation: Randomisation = dataclasses.field(default_factory=Randomisation)
     """Domain randomisation ranges."""
+    appearance: SimAppearance = dataclasses.field(default_factory=SimAppearance)
+    """The simulator's appearance parameters (sim/appearance.py) the draws randomise around."""
     seed: int = 0
     """Seeds every draw and frame."""
 
@@ -106,7 +120,17 @@ class SyntheticConfig:
             debris_spec(name)
 
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        data = dataclasses.asdict(self)
+        data["appearance"] = self.appearance.to_json()  # flat named parameters, as calibration fits them
+        return data
+
+    @classmethod
+    def from_json(cls, data: dict) -> "SyntheticConfig":
+        """The config a manifest's ``config`` (:meth:`to_json`) was written from."""
+        randomisation = {k: tuple(v) if isinstance(v, list) else v for k, v in data["randomisation"].items()}
+        return cls(**{**data, "objects": tuple(data["objects"]), "crop": CropSpec(**data["crop"]),
+                      "randomisation": Randomisation(**randomisation),
+                      "appearance": SimAppearance.from_json(data["appearance"])})
 
     @property
     def config_hash(self) -> str:
@@ -135,6 +159,8 @@ class SceneDraw:
     yaw_deg: float
     target_offset_m: tuple[float, float]
     altitude_change_m: float
+    appearance_seed: int = 0
+    """Seeds the draw's randomised appearance."""
 
     @property
     def file_pose(self) -> str:
@@ -156,7 +182,7 @@ def sample_draw(config: SyntheticConfig, object_index: int, draw: int) -> SceneD
     spec = debris_spec(name)
     uniform = lambda bounds: float(rng.uniform(*bounds))  # noqa: E731 - local shorthand
     pose = spec.real_poses[int(rng.integers(len(spec.real_poses)))]
-    on_platform = bool(rng.random() < r.platform_probability)
+    on_platform = bool(rng.random() < r.platform_probability) and spec.on_plate
     return SceneDraw(
         object_name=name,
         pose=pose,
@@ -173,13 +199,16 @@ def sample_draw(config: SyntheticConfig, object_index: int, draw: int) -> SceneD
         yaw_deg=uniform((0.0, 360.0)),
         target_offset_m=(float(rng.normal(0.0, 0.03)), float(rng.normal(0.0, 0.03))),
         altitude_change_m=uniform((-0.05, 0.05)),
+        appearance_seed=int(rng.integers(2**31)),
     )
 
 
 def draw_view_source(config: SyntheticConfig, draw: SceneDraw) -> tuple[SimViewSource, SimTarget]:
     """The view source (sonar and scene of the draw) and the target it looks at."""
     slant_m = draw.distance_m / math.cos(math.radians(draw.tilt_deg))
-    base = PRESETS[config.sonar]
+    appearance = config.appearance.randomised(np.random.default_rng(draw.appearance_seed),
+                                              config.randomisation.appearance_spread)
+    base = appearance.sonar_config(PRESETS[config.sonar])
     window = config.randomisation.range_window_m
     sonar = dataclasses.replace(
         base,
@@ -188,10 +217,10 @@ def draw_view_source(config: SyntheticConfig, draw: SceneDraw) -> tuple[SimViewS
         fan_width_px=config.fan_width_px,
         display_floor_db=base.display_floor_db - draw.gain_db,
         noise_intensity=base.noise_intensity * draw.noise_factor,
-        speckle_looks=draw.speckle_looks,
+        speckle_looks=draw.speckle_looks if base.speckle_model == "incoherent" else base.speckle_looks,
     )
-    scene = SonarScene(sonar, sonar_tilt_deg=draw.tilt_deg, seafloor_reflectivity=draw.seafloor_reflectivity,
-                       object_scale=draw.object_scale)
+    scene = SonarScene(sonar, appearance=appearance, sonar_tilt_deg=draw.tilt_deg,
+                       seafloor_reflectivity=draw.seafloor_reflectivity, object_scale=draw.object_scale)
     physics = scene.target_model(draw.object_name, draw.on_platform).physics
     burial_m = draw.burial_fraction * physics.debris_height_m(draw.object_name, draw.pose)
     target = SimTarget(draw.object_name, draw.pose,
