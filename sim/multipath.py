@@ -67,7 +67,6 @@ def shell_paths(
     entry = hits.distance_m[rays]
     geoms = hits.geom_id[rays]
     t = transmission[rays]
-    paths = []
 
     exit_m, exit_normal = exit_distance(caster.model, caster.data, geoms, origin, directions, entry)
     ok = np.flatnonzero(np.isfinite(exit_m))

@@ -38,6 +38,7 @@ import numpy as np
 from pathlib import Path
 
 from sim.appearance import SimAppearance
+from sim.mount import DEFAULT_SONAR_TILT_DEG
 from sim.catalogue import PLATFORM_NAME, STANDING, debris_spec
 from sim.multipath import bounce_paths, bounce_radius_m, merge_paths, shell_paths
 from sim.physics import SCENE_PATH, SONAR_GEOM_GROUP, FlsPhysics
@@ -52,10 +53,6 @@ from sonar_render import (
     label_box,
 )
 
-DEFAULT_SONAR_TILT_DEG = 20.0
-"""Downward pitch of the sonar head below the UUV's body axis."""
-DEFAULT_STANDOFF_M = 3.0
-"""Horizontal distance from the sonar to the turntable centre, as in the real recordings."""
 
 
 class SceneLabel(enum.IntEnum):

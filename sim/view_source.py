@@ -27,7 +27,9 @@ import numpy as np
 
 from sim.appearance import SimAppearance
 from sim.catalogue import STANDING
-from sim.scene import DEFAULT_STANDOFF_M, SceneLabel, SonarFrame, SonarScene, TargetLayout
+from sim.crop import CropSpec
+from sim.mount import DEFAULT_STANDOFF_M
+from sim.scene import SceneLabel, SonarFrame, SonarScene, TargetLayout
 from sonar_render import ARIS_EXPLORER_3000, SonarConfig, label_box
 
 REAL_SLANT_RANGE_M = 2.4
@@ -52,27 +54,6 @@ class SimTarget:
     """Stand the object on the turntable disc, as in the real recordings."""
     burial_m: float = 0.0
     """How deep the object sinks below its support (0: resting on it)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class CropSpec:
-    """How a look is cut out of the fan around the target."""
-
-    fixed: bool = True
-    """Crop at the object's real crop size (beam widths at its range, from the scene's appearance),
-    centred on the target's centre; False: grow the target's echo box by ``margin_fraction``."""
-    margin_fraction: float = 0.15
-    """Margin on each side, as a fraction of the target box's size on that axis."""
-    min_crop_px: int = 24
-    """Smallest crop side in fan pixels."""
-    jitter_fraction: float = 0.10
-    """Uniform jitter of the crop's centre and of each side's length, as a fraction of the side."""
-
-    def __post_init__(self) -> None:
-        if self.margin_fraction < 0 or not 0 <= self.jitter_fraction < 0.5:
-            raise ValueError(f"margin_fraction must be >= 0 and jitter_fraction in [0, 0.5), got {self}")
-        if self.min_crop_px < 2:
-            raise ValueError(f"min_crop_px must be >= 2, got {self.min_crop_px}")
 
 
 @dataclasses.dataclass(frozen=True)

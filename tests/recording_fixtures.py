@@ -11,7 +11,8 @@ import numpy as np
 from agents.env import ActiveFLSEnv
 from agents.policies.base import AgentContext
 from agents.policies.registry import make_agent
-from agents.simdata.synthetic import SyntheticConfig, frame_path, generate, sample_draw
+from agents.simdata.config import SyntheticConfig
+from agents.simdata.synthetic import frame_path, generate, sample_draw
 from models.look_table import LookTable
 from sim.catalogue import DEBRIS_NAMES
 from tests.fixtures import synthetic_look_table

@@ -9,7 +9,8 @@ import pytest
 
 from agents.cli import main
 from agents.executors import ExecutorError, ExecutorSpec, LocalExecutor, make_executor
-from agents.simdata.synthetic import SyntheticConfig, generate
+from agents.simdata.config import SyntheticConfig
+from agents.simdata.synthetic import generate
 from models.io import FolderLockedError, LOCK_NAME, exclusive_lock
 
 TINY = SyntheticConfig(per_object=2, frames=6, objects=("can", "wrench"), seed=3)

@@ -18,7 +18,8 @@ psutil = pytest.importorskip("psutil")
 from dataclasses import replace  # noqa: E402
 
 from agents.executors import ExecutorError, ExecutorSpec, RayExecutor, make_executor  # noqa: E402
-from agents.simdata.synthetic import SyntheticConfig, generate, read_manifest  # noqa: E402
+from agents.simdata.config import SyntheticConfig  # noqa: E402
+from agents.simdata.synthetic import generate, read_manifest  # noqa: E402
 from models.io import LOCK_NAME  # noqa: E402
 
 TINY = SyntheticConfig(per_object=2, frames=6, objects=("can", "wrench"), seed=3)

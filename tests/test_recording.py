@@ -237,7 +237,7 @@ def test_sim_episode_records_polar_labels_fan_and_its_draws_world(sim_table, tmp
     from agents.simdata.synthetic import sample_draw
     from agents.recording.world import turntable_world
     from tests.recording_fixtures import SIM_FRAMES, SIM_OBJECT
-    from agents.simdata.synthetic import SyntheticConfig
+    from agents.simdata.config import SyntheticConfig
 
     env, agent, spec = sim_episode(sim_table)
     path = tmp_path / "sim.rrd"

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from agents.commands import render as render_command
-from sim.catalogue import CATALOGUE, DEBRIS_NAMES, SIDEWAYS, STANDING
+from sim.catalogue import CATALOGUE, DEBRIS_NAMES, SIDEWAYS
 from sim.physics import SCENE_PATH, SONAR_GEOM_GROUP
 from models.protocol import NUM_VIEWPOINTS, viewpoint_angle_deg
 from sim.appearance import SimAppearance

@@ -13,7 +13,7 @@ from agents.policies.registry import AGENT_FACTORIES
 from agents.training.config import TrainConfig
 from agents.training.ppo import train_policy
 from agents.simdata.look_tables import sim_look_table
-from agents.simdata.synthetic import SyntheticConfig
+from agents.simdata.config import SyntheticConfig
 from dataclasses import asdict
 
 from models.cnn import CNNCheckpoint, CNNConfig, SonarCNN

@@ -9,7 +9,8 @@ import pytest
 
 from models import io as model_io
 from agents.cli import main
-from agents.simdata.synthetic import MANIFEST_NAME, Randomisation, SyntheticConfig, generate, read_manifest
+from agents.simdata.config import Randomisation, SyntheticConfig
+from agents.simdata.synthetic import MANIFEST_NAME, generate, read_manifest
 from models.turntable import Task, TurntableDataset
 
 TINY = SyntheticConfig(per_object=2, frames=6, objects=("can", "wrench"), seed=3)

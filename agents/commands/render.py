@@ -22,6 +22,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -30,7 +31,10 @@ from models.io import write_atomic
 from sim.catalogue import CATALOGUE, DEBRIS_NAMES, POSES, STANDING
 from agents.commands.common import COUNT, POSITIVE, SEED, number
 from models.protocol import NUM_VIEWPOINTS, VIEWPOINT_RADIUS_M, viewpoint_angle_deg
-from sim.scene import DEFAULT_SONAR_TILT_DEG, SceneLabel, SonarFrame, SonarScene
+from sim.mount import DEFAULT_SONAR_TILT_DEG
+
+if TYPE_CHECKING:  # the simulator (MuJoCo) is imported where it renders, so --help stays fast
+    from sim.scene import SonarFrame, SonarScene
 from sonar_render import PRESETS, label_box
 
 GALLERY_VIEWPOINTS = (0, 2, 4, 6)
@@ -95,6 +99,8 @@ def write_frame(frame: SonarFrame, out_dir: Path) -> None:
 
 
 def run_render(args: argparse.Namespace) -> int:
+    from sim.scene import SceneLabel, SonarScene
+
     config = PRESETS[args.sonar]
     scene = SonarScene(config, sonar_tilt_deg=args.tilt_deg)
     if args.gallery:
@@ -122,6 +128,8 @@ def run_render(args: argparse.Namespace) -> int:
 
 
 def _target_crop(frame: SonarFrame) -> np.ndarray:
+    from sim.scene import SceneLabel
+
     """The fan around the target (like the real dataset's object crops), or the whole fan."""
     box = label_box(frame.fan_labels, SceneLabel.TARGET)
     if box is None:
@@ -216,6 +224,8 @@ def _bench_looks(scene: SonarScene, frames: int, warmup: int, clock) -> tuple[li
 
 
 def run_bench(args: argparse.Namespace) -> int:
+    from sim.scene import SonarScene
+
     """Frames per second per preset, and the ARIS frame time over the bare ray cast of its rays.
 
     One thread throughout: OpenCV's pool is set to 1 and BLAS pools by the environment (see

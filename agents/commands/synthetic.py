@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from agents.commands.common import COUNT, SEED, add_executor, make_executor, number
-from agents.simdata.synthetic import SyntheticConfig
+from agents.simdata.config import SyntheticConfig
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

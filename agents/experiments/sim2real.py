@@ -34,7 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from agents.executors import Executor, LocalExecutor
-from agents.simdata.synthetic import SyntheticConfig, generate
+from agents.simdata.config import SyntheticConfig
+from agents.simdata.synthetic import generate
 from agents.evaluation.plots import plot_sim2real
 from models.paths import cnn_checkpoint
 from models.io import write_atomic

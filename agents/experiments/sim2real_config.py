@@ -6,7 +6,7 @@ import dataclasses
 import hashlib
 import json
 
-from agents.simdata.synthetic import SyntheticConfig
+from agents.simdata.config import SyntheticConfig
 from models.cnn_train_config import CNNTrainConfig
 
 

@@ -20,7 +20,7 @@ from agents.recording.log import APPLICATION_ID, EpisodeMetadata, episode_bluepr
 from agents.recording.world import World, turntable_world
 from models.io import atomic_path, ensure_writable_dir
 from models.look_table import LookTable
-from sim.scene import DEFAULT_SONAR_TILT_DEG
+from sim.mount import DEFAULT_SONAR_TILT_DEG
 from sonar_render import SonarConfig
 from models.errors import ActiveFLSError
 

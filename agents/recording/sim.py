@@ -28,8 +28,8 @@ import numpy as np
 
 from agents.recording.images import SonarImages, TurntableImages
 from agents.recording.world import World, scene_world, viewpoint_azimuths_deg
-from agents.simdata.synthetic import (MANIFEST_NAME, SceneDraw, SyntheticConfig, draw_tag,
-                                      draw_view_source, MAX_DRAWS)
+from agents.simdata.config import MAX_DRAWS, SyntheticConfig
+from agents.simdata.synthetic import MANIFEST_NAME, SceneDraw, draw_tag, draw_view_source
 from models.errors import ActiveFLSError
 from models.look_table import LookTable
 from sim.view_source import SimTarget, SimViewSource

@@ -12,7 +12,8 @@ import numpy as np
 from models.protocol import NUM_VIEWPOINTS, VIEWPOINT_SPACING_DEG
 from sim.catalogue import DEBRIS_NAMES, PLATFORM_NAME, POSES, STANDING
 from sim.physics import FlsPhysics
-from sim.scene import DEFAULT_SONAR_TILT_DEG, SonarScene
+from sim.mount import DEFAULT_SONAR_TILT_DEG
+from sim.scene import SonarScene
 from sonar_render import SonarConfig
 
 ARC_SAMPLES_PER_DEG = 0.5

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from agents.simdata.synthetic import SyntheticConfig, generate
+from agents.simdata.config import SyntheticConfig
+from agents.simdata.synthetic import generate
 from models.look_table import LookTable
 from models.look_table_builder import load_or_build_look_table
 SIM_TARGETS_FOLDER = "sim-targets"

@@ -18,7 +18,8 @@ import time
 from pathlib import Path
 
 from agents.executors import ExecutorSpec, LocalExecutor, RayExecutor
-from agents.simdata.synthetic import SyntheticConfig, generate
+from agents.simdata.config import SyntheticConfig
+from agents.simdata.synthetic import generate
 
 OVERHEAD_TASKS = 200
 
