@@ -56,7 +56,7 @@ class Randomisation:
     """Factor on the noise floor (log-uniform)."""
     speckle_looks: tuple[float, float] = (0.7, 2.0)
     """Speckle looks (1 = Rayleigh amplitude; more looks = weaker speckle); incoherent speckle model
-    only (the coherent model is single-look, its correlation set by the point-spread function)."""
+    only (the coherent model's looks are the sonar's, fitted to the real plate's speckle)."""
     seafloor_reflectivity: tuple[float, float] = (0.017, 0.055)
     """Backscatter of the sediment."""
     object_scale: tuple[float, float] = (0.85, 1.15)

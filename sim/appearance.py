@@ -110,8 +110,11 @@ class SimAppearance:
     around it are lit), which aiming at a tall object's mid-height at 40 deg grazing would not."""
     seafloor_bounce: float = 0.1
     """Specular reflection coefficient of the seafloor for the double bounce."""
-    transmission_gain: float = 1.0
-    """Factor on every object's transmission (0 turns returns beyond the first surface off)."""
+    transmission_gain: float = 0.5
+    """Factor on every object's transmission (0 turns returns beyond the first surface off). At the
+    catalogue's material values (1) the shells made the sim-only CNN worse on the real training
+    sectors (0.301 against 0.316 at 0.5 and 0.334 at 0, 3 seeds, differences within the seeds'
+    spread); 0.5 keeps weak back walls and ladders, which real plastic and glass frames show."""
     reverberation_gain: float = 1.0
     """Factor on every object's reverberation (0: back walls only, no ladder)."""
     reverberation_echoes: int = 8

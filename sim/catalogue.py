@@ -23,8 +23,9 @@ glass bottle or a can; it is small where the walls reflect little (plastics).
 Specular share: the smoother the surface at the 0.5 mm wavelength, the more of its echo is a glint
 from faces that meet the beam square-on and the less a diffuse return from faces seen obliquely.
 Real objects' bodies look like the plate they stand on or darker, their edges, ribs and
-reverberation ladders bright: mostly specular (0.85 for metal, glass and rigid plastic); forged
-and cast metal (the wrench, the valve) is rough and bright all over.
+reverberation ladders bright: mostly specular (0.85 for glass and rigid plastic); the can, the
+metal box, forged and cast metal (the wrench, the valve) are rougher and bright all over (a
+rougher can took it from 0.0 to 0.65 of its real training-sector frames).
 
 Crop size: the real ``object`` crops are drawn once per sequence; measured over the training
 (odd) sectors of each object's real sequences, their width and height in beam widths (pixels
@@ -74,20 +75,20 @@ class DebrisSpec:
 
 
 CATALOGUE: tuple[DebrisSpec, ...] = (
-    DebrisSpec("brown-glass-bottle", "glass", 0.70, (SIDEWAYS,), 0.35, 0.65, (25.7, 27.5), 0.85),
-    DebrisSpec("can", "aluminium", 0.80, (SIDEWAYS, STANDING), 0.25, 0.65, (24.0, 21.0), 0.85),
+    DebrisSpec("brown-glass-bottle", "glass", 0.70, (SIDEWAYS,), 0.35, 0.4, (25.7, 27.5), 0.85),
+    DebrisSpec("can", "aluminium", 0.80, (SIDEWAYS, STANDING), 0.25, 0.65, (24.0, 21.0), 0.5),
     DebrisSpec("drink-carton", "laminated carton", 0.45, (SIDEWAYS, STANDING), 0.60, 0.20, (26.5, 24.2), 0.6),
     DebrisSpec("drink-sachet", "plastic foil", 0.50, (SIDEWAYS,), 0.50, 0.20, (21.8, 20.0), 0.6),
-    DebrisSpec("glass-bottle", "glass", 0.70, (SIDEWAYS, STANDING), 0.35, 0.65, (29.2, 31.8), 0.85),
-    DebrisSpec("glass-jar", "glass", 0.70, (SIDEWAYS, STANDING), 0.35, 0.65, (22.7, 22.2), 0.85),
+    DebrisSpec("glass-bottle", "glass", 0.70, (SIDEWAYS, STANDING), 0.35, 0.4, (29.2, 31.8), 0.85),
+    DebrisSpec("glass-jar", "glass", 0.70, (SIDEWAYS, STANDING), 0.35, 0.4, (22.7, 22.2), 0.85),
     DebrisSpec("large-tire", "steel-belted rubber", 0.60, (SIDEWAYS,), 0.0, 0.0, (73.1, 63.6), 0.5),
     DebrisSpec("metal-bottle", "steel", 0.85, (SIDEWAYS,), 0.0, 0.0, (31.1, 26.3), 0.85),
-    DebrisSpec("metal-box", "steel", 0.85, (STANDING,), 0.0, 0.0, (30.9, 29.8), 0.85),
+    DebrisSpec("metal-box", "steel", 0.85, (STANDING,), 0.0, 0.0, (30.9, 29.8), 0.6),
     DebrisSpec("plastic-bidon", "HDPE", 0.50, (SIDEWAYS,), 0.60, 0.25, (29.2, 25.6), 0.7),
     DebrisSpec("plastic-bottle", "PET", 0.50, (SIDEWAYS, STANDING), 0.65, 0.3, (30.8, 29.3), 0.85),
     DebrisSpec("plastic-pipe", "PVC", 0.55, (SIDEWAYS,), 0.55, 0.3, (35.5, 34.1), 0.85),
     DebrisSpec("plastic-propeller", "plastic", 0.35, (STANDING,), 0.30, 0.0, (30.4, 29.7), 0.7),
-    DebrisSpec("potion-glass-bottle", "glass", 0.70, (SIDEWAYS,), 0.35, 0.65, (25.6, 25.9), 0.85),
+    DebrisSpec("potion-glass-bottle", "glass", 0.70, (SIDEWAYS,), 0.35, 0.4, (25.6, 25.9), 0.85),
     DebrisSpec(PLATFORM_NAME, "aluminium and plastic", 0.60, (STANDING,), 0.0, 0.0, (26.7, 24.6), 0.0),
     DebrisSpec("small-tire", "rubber", 0.50, (STANDING,), 0.0, 0.0, (29.4, 27.6), 0.5),
     DebrisSpec("valve", "cast iron", 0.85, (STANDING,), 0.0, 0.0, (37.6, 38.7), 0.4, False),

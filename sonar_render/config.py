@@ -76,7 +76,7 @@ class SonarConfig:
     model: an intensity blur, level / k^2 at k = 1 .. extent beams."""
     sidelobe_extent_beams: int = 12
     """How many beams on each side receive side-lobe leakage."""
-    sidelobe_floor_db: float | None = -34.0
+    sidelobe_floor_db: float | None = -40.0
     """Far side-lobe pedestal (coherent model): every beam also receives this share (intensity, dB)
     of the summed echo of its range row over all beams, so a strong glint draws a faint line across
     the whole fan, as ARIS images show. None turns it off."""

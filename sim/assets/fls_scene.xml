@@ -211,11 +211,11 @@
       <geom class="sonar" type="box" size="0.15 0.01 0.008" pos="0 0 0.34" euler="0 0 60" material="metal"/>
     </body>
 
-    <!-- Combination spanner lying flat, 0.28 m long. -->
+    <!-- Adjustable wrench lying flat, 0.3 m long: a 3.6 cm wide shaft and broad heads. -->
     <body name="debris/wrench" mocap="true" childclass="fls">
-      <geom class="sonar" type="box" size="0.1 0.01 0.004" pos="0 0 0.004" material="metal"/>
-      <geom class="sonar" type="cylinder" size="0.022 0.004" pos="0.12 0 0.004" material="metal"/>
-      <geom class="sonar" type="cylinder" size="0.018 0.004" pos="-0.115 0 0.004" material="metal"/>
+      <geom class="sonar" type="box" size="0.11 0.018 0.007" pos="0 0 0.007" material="metal"/>
+      <geom class="sonar" type="cylinder" size="0.035 0.008" pos="0.125 0 0.008" material="metal"/>
+      <geom class="sonar" type="cylinder" size="0.028 0.006" pos="-0.125 0 0.006" material="metal"/>
     </body>
   </worldbody>
 </mujoco>
