@@ -48,17 +48,21 @@ def fit_temperature(logits: np.ndarray, labels: np.ndarray) -> float:
     def loss(log_t: float) -> float:
         return nll(softmax(logits, float(np.exp(log_t))), labels)
 
-    lo, hi = np.log(0.05), np.log(20.0)
+    return float(np.exp(golden_section_minimum(loss, np.log(0.05), np.log(20.0))))
+
+
+def golden_section_minimum(loss, lo: float, hi: float, iterations: int = 60) -> float:
+    """The minimiser of a unimodal ``loss`` on [lo, hi] by golden-section search."""
     ratio = (np.sqrt(5.0) - 1.0) / 2.0
     a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
-    for _ in range(60):
+    for _ in range(iterations):
         if loss(a) < loss(b):
             hi, b = b, a
             a = hi - ratio * (hi - lo)
         else:
             lo, a = a, b
             b = lo + ratio * (hi - lo)
-    return float(np.exp((lo + hi) / 2.0))
+    return (lo + hi) / 2.0
 
 
 def confusion_counts(labels: np.ndarray, predicted: np.ndarray, num_classes: int) -> np.ndarray:

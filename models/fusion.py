@@ -27,7 +27,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from models.belief import LIKELIHOOD_FLOOR, TINY
-from models.calibration import calibration_error, fit_temperature
+from models.calibration import calibration_error, fit_temperature, golden_section_minimum
 from models.protocol import NUM_VIEWPOINTS
 
 FUSION_KINDS = ("naive", "tempered_single", "equicorrelated", "tempered_per_n")
@@ -119,19 +119,6 @@ def _nll_at(evidence: np.ndarray, labels: np.ndarray, alpha: float) -> float:
     return float(np.mean(log_norm - z[np.arange(len(labels)), labels]))
 
 
-def _golden(loss, lo: float, hi: float, iterations: int = 60) -> float:
-    ratio = (np.sqrt(5.0) - 1.0) / 2.0
-    a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
-    for _ in range(iterations):
-        if loss(a) < loss(b):
-            hi, b = b, a
-            a = hi - ratio * (hi - lo)
-        else:
-            lo, a = a, b
-            b = lo + ratio * (hi - lo)
-    return (lo + hi) / 2.0
-
-
 def fit_fusion(kind: str, log_likelihoods: np.ndarray, labels: np.ndarray) -> FusionModel:
     """Fit the exponents of ``kind`` by minimising the mean NLL over n = 1..8 of the fused belief."""
     evidence = cumulative_evidence(log_likelihoods)
@@ -144,7 +131,7 @@ def fit_fusion(kind: str, log_likelihoods: np.ndarray, labels: np.ndarray) -> Fu
     if kind == "tempered_single":
         def loss(log_alpha: float) -> float:
             return sum(_nll_at(evidence[:, n], labels, float(np.exp(log_alpha))) for n in range(1, NUM_VIEWPOINTS))
-        alpha = float(np.exp(_golden(loss, np.log(0.05), np.log(2.0))))
+        alpha = float(np.exp(golden_section_minimum(loss, np.log(0.05), np.log(2.0))))
         return FusionModel(kind, (1.0,) + (alpha,) * (NUM_VIEWPOINTS - 1))
     if kind == "equicorrelated":
         def exponents(rho: float) -> tuple[float, ...]:
@@ -152,7 +139,7 @@ def fit_fusion(kind: str, log_likelihoods: np.ndarray, labels: np.ndarray) -> Fu
 
         def loss(rho: float) -> float:
             return sum(_nll_at(evidence[:, n], labels, a) for n, a in enumerate(exponents(rho)))
-        return FusionModel(kind, exponents(_golden(loss, 0.0, 1.0)))
+        return FusionModel(kind, exponents(golden_section_minimum(loss, 0.0, 1.0)))
     raise ValueError(f"unknown fusion kind {kind!r}; known: {FUSION_KINDS}")
 
 
