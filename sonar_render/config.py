@@ -97,9 +97,11 @@ class SonarConfig:
     """Coherent model: standard deviation (range bins) of a Gaussian smoothing of the detected
     intensity along range (the receiver's video bandwidth, the averaging of raw samples into range
     bins); it lowers the speckle contrast like averaging looks. 0 turns it off."""
-    glint_steady_fraction: float = 1.0
+    glint_steady_fraction: float = 0.0
     """Coherent model: share of the specular-lobe echo that is a steady (deterministic-amplitude)
-    component, giving Rician statistics on glints; the rest is diffuse (Rayleigh)."""
+    component, giving Rician statistics on glints; the rest is diffuse (Rayleigh). 0 by default:
+    fully steady glints (1) made the sim-only CNN worse on the real training sectors (0.318 against
+    0.362, 2 seeds, each worse); real ARIS glints bloom and flicker from look to look."""
     speckle_looks: float = 2.0
     """Incoherent model: intensity per cell is mean * Gamma(looks, 1/looks); 1 gives Rayleigh amplitude.
     Coherent model: a whole number of independent looks (coherent fields with fresh phases, e.g. the
