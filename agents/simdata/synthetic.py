@@ -168,10 +168,17 @@ def render_sequence(shared: tuple[SyntheticConfig, str], key: tuple[int, int]) -
     draw = sample_draw(config, o, d)
     missing = _missing_frames(config, out_dir, draw)
     if missing:
-        source, target = draw_view_source(config, draw)
-        for index in missing:
-            view = source.view(target, 360.0 * index / config.frames, np.random.default_rng([config.seed, o, d, index]))
-            write_atomic(frame_path(out_dir, draw, index), _png(view.image))
+        # One task is one core (Ray books num_cpus=1 per task): OpenCV's own thread pool would
+        # only oversubscribe the machine when tasks run side by side, and does not speed one up.
+        threads = cv2.getNumThreads()
+        cv2.setNumThreads(1)
+        try:
+            source, target = draw_view_source(config, draw)
+            for index in missing:
+                view = source.view(target, 360.0 * index / config.frames, np.random.default_rng([config.seed, o, d, index]))
+                write_atomic(frame_path(out_dir, draw, index), _png(view.image))
+        finally:
+            cv2.setNumThreads(threads)
     return len(missing)
 
 
