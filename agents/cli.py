@@ -23,6 +23,8 @@ COMMANDS = {
     "episode": ("agents.commands.episode", "play (and optionally record) one test episode"),
     "render": ("agents.commands.render", "render simulated sonar frames (one look, or a gallery)"),
     "make-synthetic": ("agents.commands.synthetic", "render a domain-randomised synthetic turntable dataset"),
+    "calibrate-sim": ("agents.commands.calibrate_sim", "fit the simulator's appearance to real training-sector crops"),
+    "realism": ("agents.commands.realism", "real vs synthetic crop statistics and a domain classifier's AUC"),
     "experiment": ("agents.commands.experiment", "run a named experiment (sim2real)"),
     "demo": ("agents.commands.demo", "train CNN and policies, evaluate all agents, print Tables 1 and 2"),
 }

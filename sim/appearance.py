@@ -23,6 +23,7 @@ import dataclasses
 import json
 import math
 from collections.abc import Mapping
+from pathlib import Path
 
 import numpy as np
 
@@ -285,9 +286,28 @@ PARAMETER_BOUNDS: dict[str, tuple[float, float]] = {
 """Physical range of each scene-wide parameter (the per-object ones are in `OBJECT_BOUNDS`)."""
 
 
-def appearance_json(appearance: SimAppearance) -> str:
-    """Canonical JSON text of an appearance (sorted keys), e.g. for a manifest hash."""
-    return json.dumps(appearance.to_json(), sort_keys=True)
+CALIBRATION_FILE = Path(__file__).parent / "assets" / "aris_calibration.json"
+"""The appearance `active-fls calibrate-sim` fitted to the real ARIS training sectors (shipped with
+the package; ``active-fls calibrate-sim --out sim/assets/aris_calibration.json`` regenerates it)."""
+
+
+def load_calibration(path: Path | str = CALIBRATION_FILE) -> SimAppearance:
+    """The appearance of a calibration file (``{"appearance": {flat name: value}, ...}``, as
+    `calibrate-sim` writes it); every problem is a ValueError naming the file."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"calibration file {path} does not exist (make one with `active-fls calibrate-sim`)") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ValueError(f"calibration file {path} is not readable JSON: {error}") from None
+    flat = data.get("appearance") if isinstance(data, dict) else None
+    if not isinstance(flat, dict):
+        raise ValueError(f"calibration file {path} has no \"appearance\" object")
+    try:
+        return SimAppearance.from_json(flat)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"calibration file {path}: {error}") from None
 
 
 RANDOMISATION: dict[str, tuple[str, float]] = {

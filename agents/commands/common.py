@@ -82,3 +82,23 @@ COUNT = number(int, 1)
 """A positive integer."""
 PROBABILITY = number(float, 0.0, 1.0)
 POSITIVE = number(float, 0.0, low_open=True)
+
+
+SHIPPED = "shipped"
+"""``--calibration`` value of the calibration file shipped with the package (sim/assets)."""
+
+
+def add_calibration(parser: argparse.ArgumentParser) -> None:
+    """``--calibration FILE|shipped|none``: the simulator appearance a synthetic set is rendered with."""
+    parser.add_argument("--calibration", default=SHIPPED, metavar="FILE",
+                        help="appearance fitted by `active-fls calibrate-sim` (a JSON file); 'shipped': the one "
+                             "in sim/assets/aris_calibration.json; 'none': the physics defaults, uncalibrated")
+
+
+def calibrated_appearance(args: argparse.Namespace):
+    """The `sim.appearance.SimAppearance` that ``--calibration`` names."""
+    from sim.appearance import CALIBRATION_FILE, SimAppearance, load_calibration  # local: --help stays fast
+
+    if args.calibration == "none":
+        return SimAppearance()
+    return load_calibration(CALIBRATION_FILE if args.calibration == SHIPPED else Path(args.calibration))

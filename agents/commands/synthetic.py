@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from agents.commands.common import COUNT, SEED, add_executor, make_executor, number
+from agents.commands.common import (COUNT, SEED, add_calibration, add_executor, calibrated_appearance,
+                                    make_executor, number)
 from agents.simdata.config import SyntheticConfig
 
 
@@ -17,6 +18,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--frames", type=number(int, 2), default=defaults.frames, help="looks per sequence over 360 degrees")
     parser.add_argument("--seed", type=SEED, default=defaults.seed, help="seeds every scene draw and frame")
     parser.add_argument("--out", type=Path, required=True, help="dataset folder (an interrupted run resumes here)")
+    add_calibration(parser)
     add_executor(parser)
     parser.set_defaults(func=run)
 
@@ -48,7 +50,8 @@ def run_bench(args: argparse.Namespace) -> int:
 def run(args: argparse.Namespace) -> int:
     from agents.simdata.synthetic import generate
 
-    config = SyntheticConfig(per_object=args.per_object, frames=args.frames, seed=args.seed)
+    config = SyntheticConfig(per_object=args.per_object, frames=args.frames, seed=args.seed,
+                             appearance=calibrated_appearance(args))
     with make_executor(args) as executor:
         out_dir = generate(config, args.out, executor=executor)
     print(f"synthetic dataset {config.config_hash}: {out_dir} "

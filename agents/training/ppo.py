@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from sb3_contrib import MaskablePPO
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -217,6 +218,9 @@ def train_policy(config: TrainConfig, table: LookTable | None = None, fusion: Fu
     remaining = max(config.timesteps - already, 0)
     train_start = time.perf_counter()
     if remaining:
+        # Progress and curves come from _TrainingMonitor; SB3's default logger would leave an
+        # empty SB3-<date> folder in the temp dir on every call.
+        model.set_logger(Logger(folder=None, output_formats=[]))
         model.learn(remaining, callback=_TrainingMonitor(config, curve, progress), reset_num_timesteps=False)
     train_seconds = time.perf_counter() - train_start
     # The final model is also the latest checkpoint, so a longer run resumes from it (not from

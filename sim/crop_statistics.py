@@ -1,0 +1,122 @@
+"""Summary statistics of sonar crops: what simulator calibration fits and the realism report compares.
+
+Real and rendered crops are read the same way (8-bit grayscale fan crops, range along the rows
+with the far side at the top, bearing along the columns) and described by a few numbers a sonar
+operator would look at:
+
+- ``background_level`` / ``object_level``: median of the crop's border ring, and mean of its
+  brightest tenth (the echo), both in display levels / 255;
+- ``contrast``: ``object_level - background_level``;
+- ``dark_fraction``: share of pixels below `DARK_LEVEL` (no echo or acoustic shadow);
+- ``speckle_length_range_px`` / ``speckle_length_bearing_px``: correlation length of the
+  crop's texture (the image minus its local mean) along each axis, the sum of its
+  autocorrelation at lags 1..`MAX_LAG` in pixels: independent per-pixel speckle gives about 0,
+  speckle blurred by a beam or pulse response a few pixels;
+- ``bright_depth``: range extent (5th to 95th percentile of the rows) of the bright pixels (the
+  brightest tenth), as a share of the crop's height: how deep into the object echoes come from;
+- ``front_share``: share of those bright pixels in the nearest quarter of that extent (1: every
+  echo at the front edge);
+- ``width_px`` / ``height_px``: the crop's size, which sets the object's scale after resizing.
+
+`crop_statistics` describes one crop; `summarise` pools crops into mean and standard deviation
+per statistic; `standardised_distance` compares two summaries in units of the reference's spread.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+
+import cv2
+import numpy as np
+
+STATISTICS = ("background_level", "object_level", "contrast", "dark_fraction", "speckle_length_range_px",
+              "speckle_length_bearing_px", "bright_depth", "front_share", "width_px", "height_px")
+"""Names of the statistics, in report order."""
+
+DARK_LEVEL = 0.2
+"""Display level (/255) below which a pixel counts as dark (real crops' backgrounds sit near 0.4)."""
+BRIGHT_SHARE = 0.1
+"""Share of a crop's pixels that count as its bright returns."""
+BORDER_SHARE = 0.15
+"""Width of the border ring (share of each side) whose median is the background level."""
+TEXTURE_SIGMA_PX = 3.0
+"""Gaussian width of the local mean removed before measuring texture correlation."""
+MAX_LAG = 4
+"""Largest lag (px) of the correlation length."""
+MIN_SIDE_PX = 8
+"""Smallest crop side these statistics are defined for."""
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    image = np.asarray(image)
+    if image.ndim == 3:
+        image = image[..., 0]
+    if image.ndim != 2 or min(image.shape) < MIN_SIDE_PX:
+        raise ValueError(f"crop must be a 2-D image at least {MIN_SIDE_PX} px a side, got shape {image.shape}")
+    if image.dtype != np.uint8:
+        raise ValueError(f"crop must be 8-bit (display levels), got {image.dtype}")
+    return image.astype(np.float32) / 255.0
+
+
+def _correlation_length(texture: np.ndarray, axis: int) -> float:
+    variance = float(np.mean(texture * texture))
+    if variance <= 0.0:
+        return 0.0
+    total = 0.0
+    for lag in range(1, MAX_LAG + 1):
+        a = np.take(texture, range(lag, texture.shape[axis]), axis=axis)
+        b = np.take(texture, range(0, texture.shape[axis] - lag), axis=axis)
+        total += float(np.mean(a * b)) / variance
+    return total
+
+
+def crop_statistics(image: np.ndarray) -> dict[str, float]:
+    """The statistics (`STATISTICS`) of one 8-bit crop (rows: range, far side first)."""
+    crop = _gray(image)
+    rows, cols = crop.shape
+    br, bc = max(1, round(BORDER_SHARE * rows)), max(1, round(BORDER_SHARE * cols))
+    border = np.concatenate([crop[:br].ravel(), crop[-br:].ravel(), crop[br:-br, :bc].ravel(), crop[br:-br, -bc:].ravel()])
+    background = float(np.median(border))
+    threshold = float(np.quantile(crop, 1.0 - BRIGHT_SHARE))
+    bright = crop >= threshold
+    object_level = float(crop[bright].mean())
+    bright_rows = np.nonzero(bright)[0].astype(np.float64)
+    far, near = np.quantile(bright_rows, [0.05, 0.95])
+    depth = near - far
+    front = float(np.mean(bright_rows >= near - 0.25 * depth)) if depth > 0 else 1.0
+    texture = crop - cv2.GaussianBlur(crop, (0, 0), TEXTURE_SIGMA_PX)
+    return {
+        "background_level": background,
+        "object_level": object_level,
+        "contrast": object_level - background,
+        "dark_fraction": float(np.mean(crop < DARK_LEVEL)),
+        "speckle_length_range_px": _correlation_length(texture, 0),
+        "speckle_length_bearing_px": _correlation_length(texture, 1),
+        "bright_depth": float(depth / rows),
+        "front_share": front,
+        "width_px": float(cols),
+        "height_px": float(rows),
+    }
+
+
+def summarise(statistics: Iterable[Mapping[str, float]]) -> dict[str, dict[str, float]]:
+    """Mean and standard deviation of each statistic over crops, with the crop count."""
+    rows = list(statistics)
+    if not rows:
+        raise ValueError("no crops to summarise")
+    table = np.array([[row[name] for name in STATISTICS] for row in rows], dtype=np.float64)
+    return {name: {"mean": float(table[:, i].mean()), "std": float(table[:, i].std()), "crops": len(rows)}
+            for i, name in enumerate(STATISTICS)}
+
+
+def standardised_distance(candidate: Mapping[str, Mapping[str, float]], reference: Mapping[str, Mapping[str, float]],
+                          relative_floor: float = 0.05) -> dict[str, float]:
+    """Per statistic, |candidate mean - reference mean| over the reference's spread across crops
+    (floored at ``relative_floor`` of the reference mean, so a statistic that barely varies in
+    the reference cannot dominate)."""
+    distance = {}
+    for name in STATISTICS:
+        ref = reference[name]
+        scale = max(ref["std"], relative_floor * abs(ref["mean"]), 1e-6)
+        distance[name] = abs(candidate[name]["mean"] - ref["mean"]) / scale
+    return distance
