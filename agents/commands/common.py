@@ -88,11 +88,11 @@ SHIPPED = "shipped"
 """``--calibration`` value of the calibration file shipped with the package (sim/assets)."""
 
 
-def add_calibration(parser: argparse.ArgumentParser) -> None:
-    """``--calibration FILE|shipped|none``: the simulator appearance a synthetic set is rendered with."""
-    parser.add_argument("--calibration", default=SHIPPED, metavar="FILE",
-                        help="appearance fitted by `active-fls calibrate-sim` (a JSON file); 'shipped': the one "
-                             "in sim/assets/aris_calibration.json; 'none': the physics defaults, uncalibrated")
+def add_calibration(parser: argparse.ArgumentParser, default: str = SHIPPED, what: str = "render with") -> None:
+    """``--calibration FILE|shipped|none``: the simulator appearance to `what`."""
+    parser.add_argument("--calibration", default=default, metavar="FILE",
+                        help=f"appearance to {what}: a file `active-fls calibrate-sim` wrote; 'shipped': the one in "
+                             "sim/assets/aris_calibration.json; 'none': the physics defaults, uncalibrated")
 
 
 def calibrated_appearance(args: argparse.Namespace):

@@ -8,7 +8,7 @@ render   --gallery --out DIR
          frames of the same object.
 bench render --json FILE
          frames per second of the full render (ray cast, image formation with speckle, fan) for the
-         ARIS, wide and DAVE-sized sonars on one thread, and the bare mj_multiRay time for the same
+         ARIS (with the shipped calibration), wide and DAVE-sized sonars on one thread, and the bare mj_multiRay time for the same
          looks' rays. Runs with OMP/OpenBLAS/MKL thread counts of 1 (it re-runs itself so).
 """
 
@@ -29,7 +29,7 @@ import numpy as np
 
 from models.io import write_atomic
 from sim.catalogue import CATALOGUE, DEBRIS_NAMES, POSES, STANDING
-from agents.commands.common import COUNT, POSITIVE, SEED, number
+from agents.commands.common import COUNT, POSITIVE, SEED, SHIPPED, add_calibration, calibrated_appearance, number
 from models.protocol import NUM_VIEWPOINTS, VIEWPOINT_RADIUS_M, viewpoint_angle_deg
 from sim.mount import DEFAULT_SONAR_TILT_DEG
 
@@ -56,6 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--tilt-deg", type=number(float, 0.0, 90.0, low_open=True, high_open=True),
                         default=DEFAULT_SONAR_TILT_DEG, help="downward tilt of the sonar head")
     parser.add_argument("--seed", type=SEED, default=0, help="seed of the speckle generator")
+    add_calibration(parser, what="render the ARIS with (other presets render their own physics defaults)")
     parser.add_argument("--gallery", action="store_true", help="write gallery.png (sim beside real) instead")
     parser.add_argument("--data-dir", default=None, help="real turntable dataset (for --gallery)")
     parser.add_argument("--out", required=True, type=Path, help="output folder")
@@ -102,7 +103,15 @@ def run_render(args: argparse.Namespace) -> int:
     from sim.scene import SceneLabel, SonarScene
 
     config = PRESETS[args.sonar]
-    scene = SonarScene(config, sonar_tilt_deg=args.tilt_deg)
+    if args.sonar == "aris":
+        appearance = calibrated_appearance(args)
+        config = appearance.sonar_config(config)
+    elif args.calibration in (SHIPPED, "none"):
+        appearance = None
+    else:
+        raise ValueError(f"--calibration {args.calibration}: calibrations are fitted to the ARIS preset, "
+                         f"not to --sonar {args.sonar}")
+    scene = SonarScene(config, appearance=appearance, sonar_tilt_deg=args.tilt_deg)
     if args.gallery:
         from models.paths import resolve_data_dir
 
@@ -248,8 +257,14 @@ def run_bench(args: argparse.Namespace) -> int:
         "repeats": args.repeats,
         "threads": {"opencv": cv2.getNumThreads(), **{name: os.environ[name] for name in BENCH_THREAD_ENV}},
     }
+    from sim.appearance import load_calibration
+
+    calibrated = load_calibration()  # the ARIS renders as make-synthetic renders it
     for name in ("aris", "wide", "heavy"):
-        scene = SonarScene(PRESETS[name])
+        if name == "aris":
+            scene = SonarScene(calibrated.sonar_config(PRESETS[name]), appearance=calibrated)
+        else:
+            scene = SonarScene(PRESETS[name])
         for clock, suffix in ((time.perf_counter, ""), (time.thread_time, "_cpu")):
             render_s, raycast_s = [], []
             rounds_fps, rounds_ratio = [], []

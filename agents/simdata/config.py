@@ -34,8 +34,9 @@ class Randomisation:
     speckle_looks: tuple[float, float] = (0.7, 2.0)
     """Speckle looks (1 = Rayleigh amplitude; more looks = weaker speckle); incoherent speckle model
     only (the coherent model's looks are the sonar's, fitted to the real plate's speckle)."""
-    seafloor_reflectivity: tuple[float, float] = (0.017, 0.055)
-    """Backscatter of the sediment."""
+    seafloor_factor: tuple[float, float] = (0.57, 1.83)
+    """Factor on the appearance's seafloor backscatter (log-uniform; at the default 0.03 a
+    sediment of 0.017-0.055)."""
     object_scale: tuple[float, float] = (0.85, 1.15)
     """Uniform size factor of the object."""
     burial_fraction: tuple[float, float] = (0.0, 0.25)

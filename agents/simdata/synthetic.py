@@ -49,7 +49,8 @@ class SceneDraw:
     gain_db: float
     noise_factor: float
     speckle_looks: float
-    seafloor_reflectivity: float
+    seafloor_factor: float
+    """Factor on the appearance's seafloor backscatter."""
     object_scale: float
     burial_fraction: float
     on_platform: bool
@@ -89,7 +90,7 @@ def sample_draw(config: SyntheticConfig, object_index: int, draw: int) -> SceneD
         gain_db=uniform(r.gain_db),
         noise_factor=float(np.exp(rng.uniform(*np.log(r.noise_factor)))),
         speckle_looks=uniform(r.speckle_looks),
-        seafloor_reflectivity=uniform(r.seafloor_reflectivity),
+        seafloor_factor=float(np.exp(rng.uniform(*np.log(r.seafloor_factor)))),
         object_scale=uniform(r.object_scale),
         burial_fraction=0.0 if on_platform else uniform(r.burial_fraction),
         on_platform=on_platform,
@@ -117,7 +118,8 @@ def draw_view_source(config: SyntheticConfig, draw: SceneDraw) -> tuple[SimViewS
         speckle_looks=draw.speckle_looks if base.speckle_model == "incoherent" else base.speckle_looks,
     )
     scene = SonarScene(sonar, appearance=appearance, sonar_tilt_deg=draw.tilt_deg,
-                       seafloor_reflectivity=draw.seafloor_reflectivity, object_scale=draw.object_scale)
+                       seafloor_reflectivity=min(appearance.seafloor_reflectivity * draw.seafloor_factor, 1.0),
+                       object_scale=draw.object_scale)
     physics = scene.target_model(draw.object_name, draw.on_platform).physics
     burial_m = draw.burial_fraction * physics.debris_height_m(draw.object_name, draw.pose)
     target = SimTarget(draw.object_name, draw.pose,
