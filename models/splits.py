@@ -45,6 +45,11 @@ def _sector_position(azimuth_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return sector, offset
 
 
+def sector_index(azimuth_deg: np.ndarray) -> np.ndarray:
+    """Sector (0 .. SECTOR_COUNT - 1) of each azimuth; odd sectors are the training sectors."""
+    return _sector_position(azimuth_deg)[0]
+
+
 def sector_partition(azimuth_deg: np.ndarray) -> np.ndarray:
     """Partition code (index into PARTITIONS) per frame under the sector split."""
     sector, offset = _sector_position(azimuth_deg)

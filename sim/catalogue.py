@@ -29,7 +29,7 @@ rougher can took it from 0.0 to 0.65 of its real training-sector frames).
 
 Crop size: the real ``object`` crops are drawn once per sequence; measured over the training
 (odd) sectors of each object's real sequences, their width and height in beam widths (pixels
-divided by the width of ARIS's beam blocks, about 2.75 px), averaged over poses.
+divided by `REAL_BEAM_WIDTH_PX`, the width of ARIS's beam blocks), averaged over poses.
 """
 
 from __future__ import annotations
@@ -43,6 +43,10 @@ POSES = (STANDING, SIDEWAYS)
 
 PLATFORM_NAME = "rotating-platform"
 """The turntable the real data was recorded on; also an object of its own (the empty disc)."""
+
+REAL_BEAM_WIDTH_PX = 2.75
+"""Width of one ARIS beam block in the real crops, in pixels (about 65% of horizontally adjacent
+pixels are exactly equal, `sonar_render.fan`): the unit of `DebrisSpec.crop_beams`."""
 
 SAND_REFLECTIVITY = 0.2
 """Default seafloor (sandy sediment) reflectivity."""

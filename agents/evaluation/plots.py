@@ -216,3 +216,42 @@ def plot_reliability(diagrams: Mapping[str, Sequence[Sequence[Sequence[float]]]]
         axis.grid(alpha=0.3)
         axis.legend(fontsize=7)
     _save(figure, path)
+
+
+def plot_realism(report: Mapping, statistics: Sequence[str], path: str | os.PathLike) -> None:
+    """Per object, real (training sectors) against synthetic mean +- spread of each of
+    ``statistics`` (one panel each, titled with its mean standardised distance over objects), and
+    the domain classifier's held-out AUC per object (chance 0.5, target dashed)."""
+    objects = list(report["statistics"])
+    y = np.arange(len(objects))
+    columns = 4
+    rows = -(-(len(statistics) + 1) // columns)
+    figure, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 0.22 * len(objects) * rows + 1.5 * rows),
+                                sharey=True, squeeze=False, layout="constrained")
+    for axis, name in zip(axes.flat, statistics):
+        for side, offset, marker in (("real", -0.15, "o"), ("sim", 0.15, "s")):
+            mean = [report["statistics"][o][side][name]["mean"] for o in objects]
+            std = [report["statistics"][o][side][name]["std"] for o in objects]
+            axis.errorbar(mean, y + offset, xerr=std, fmt=marker, markersize=4, capsize=2, label=side)
+        distance = np.mean([report["statistics"][o]["standardised_distance"][name] for o in objects])
+        axis.set_title(f"{name} (mean distance {distance:.1f})", fontsize=9)
+        axis.grid(alpha=0.3)
+    classifier = report["domain_classifier"]
+    axis = axes.flat[len(statistics)]
+    auc = [classifier["per_object"][o] for o in objects]
+    bars = axis.barh(y, auc, color=["tab:red" if a > classifier["target_auc"] else "tab:green" for a in auc])
+    axis.bar_label(bars, fmt="%.2f", fontsize=7)
+    axis.axvline(0.5, color="grey", linestyle=":", label="chance")
+    axis.axvline(classifier["target_auc"], color="black", linestyle="--", linewidth=1, label="target")
+    axis.set_xlim(0, 1)
+    axis.set_title(f"domain classifier held-out AUC (all: {classifier['auc']:.2f})", fontsize=9)
+    axis.legend(fontsize=7)
+    for spare in axes.flat[len(statistics) + 1:]:
+        spare.set_axis_off()
+    axes[0, 0].set_yticks(y, objects)
+    for axis in axes[:, 0]:
+        axis.tick_params(axis="y", labelsize=8)
+    axes[0, 0].invert_yaxis()
+    axes[0, 0].legend(fontsize=7)
+    figure.suptitle("realism: real training-sector crops against synthetic crops, per object")
+    _save(figure, path)
