@@ -87,6 +87,7 @@ def test_one_distribution_on_both_sides_gives_auc_near_half(sets, capsys):
     assert all(0.0 <= auc <= 1.0 for auc in classifier["per_object"].values())
     for fold in classifier["folds"]:  # balanced: as many crops of each object from each side
         assert all(n > 0 for n in fold["train_crops_per_domain"].values())
+        assert 0.0 <= fold["train_auc"] <= 1.0
     for entry in report["statistics"].values():
         for side in ("real", "sim"):
             assert set(REPORTED_STATISTICS) | set(STATISTICS) <= set(entry[side])

@@ -214,6 +214,12 @@ def _per_domain_weights(objects: np.ndarray, domains: np.ndarray) -> np.ndarray:
     return np.array([1.0 / counts[key] for key in keys])
 
 
+def _evidence(model, frames: FrameSet, idx: np.ndarray) -> np.ndarray:
+    """The classifier's score for SIM (logit difference) of crops ``idx``."""
+    logits = predict_logits(model, [preprocess(frames.images[i]) for i in idx])
+    return logits[:, SIM] - logits[:, REAL]
+
+
 def domain_classifier(real: FrameSet, sim: FrameSet, objects: list[str], config: RealismConfig) -> dict:
     """Fit a classifier on each part of both domains, score the other part; AUCs overall (objects
     weighted equally) and per object, each the mean over the folds."""
@@ -227,22 +233,21 @@ def domain_classifier(real: FrameSet, sim: FrameSet, objects: list[str], config:
     train_config = CNNTrainConfig(width=config.width, max_epochs=config.epochs, batch_size=config.batch_size,
                                   learning_rate=config.learning_rate, perturb_probability=0.0, recrop_probability=0.0,
                                   seed=config.seed, threads=config.threads)
-    folds = []
+    folds, named = [], list(enumerate(objects))
     for held in range(PARTS):
         train_idx = _balanced(crop_objects, domains, np.flatnonzero(both.fold != held),
                               np.random.default_rng([config.seed, held]))
         model = fit(both, train_idx, None, 2, train_config, config.seed * PARTS + held, epochs=config.epochs,
                     desc=f"domain classifier {held + 1}/{PARTS}").model
         test_idx = np.flatnonzero(both.fold == held)
-        logits = predict_logits(model, [preprocess(both.images[i]) for i in test_idx])
-        score, is_sim, held_objects = logits[:, SIM] - logits[:, REAL], domains[test_idx] == SIM, crop_objects[test_idx]
-        named = list(enumerate(objects))
+        score, is_sim, held_objects = _evidence(model, both, test_idx), domains[test_idx] == SIM, crop_objects[test_idx]
         folds.append({
             "held_out_part": held,
             "auc": roc_auc(score, is_sim, _per_domain_weights(held_objects, domains[test_idx])),
             "per_object": {o: roc_auc(score[held_objects == k], is_sim[held_objects == k]) for k, o in named},
             "train_crops_per_domain": {o: int(np.sum(crop_objects[train_idx] == k)) // 2 for k, o in named},
             "held_out_crops": {"real": int((~is_sim).sum()), "sim": int(is_sim.sum())},
+            "train_auc": roc_auc(_evidence(model, both, train_idx), domains[train_idx] == SIM),
         })
     return {
         "auc": float(np.mean([fold["auc"] for fold in folds])),
