@@ -243,8 +243,9 @@ def plot_realism(report: Mapping, statistics: Sequence[str], path: str | os.Path
     axis.bar_label(bars, fmt="%.2f", fontsize=7)
     axis.axvline(0.5, color="grey", linestyle=":", label="chance")
     axis.axvline(classifier["target_auc"], color="black", linestyle="--", linewidth=1, label="target")
-    axis.set_xlim(0, 1)
-    axis.set_title(f"domain classifier held-out AUC (all: {classifier['auc']:.2f})", fontsize=9)
+    axis.set_xlim(0, 1.12)  # room for the bar labels
+    axis.set_xticks(np.linspace(0, 1, 6))
+    axis.set_title(f"domain classifier held-out AUC (all: {classifier['auc']:.3f})", fontsize=9)
     axis.legend(fontsize=7)
     for spare in axes.flat[len(statistics) + 1:]:
         spare.set_axis_off()
