@@ -1,5 +1,8 @@
-"""``active-fls realism``: real training-sector crops against a synthetic set's crops, per object:
-crop statistics side by side and a domain classifier's held-out AUC (realism.json, realism.png)."""
+"""``active-fls realism``: real training-sector crops against a synthetic set's, object by object.
+
+Crop statistics side by side and a domain classifier's held-out AUC, in realism.json and realism.png
+(agents/evaluation/realism.py).
+"""
 
 from __future__ import annotations
 
