@@ -7,15 +7,14 @@ test-sector file is never opened, and no recogniser is trained.
 What it fits (`sim.appearance.SimAppearance`, flat names), in two stages:
 
 1. **scene-wide** (`GLOBAL_SEARCH`): receiver gain and display span and law, the pulse and beam
-   point-spread widths, the side lobes, speckle looks, the plate's and floor's backscatter and
-   the shells' transmission gain; objective: the mean over objects of each object's misfit;
+   point-spread widths, the side lobes, speckle looks, the plate's backscatter and the shells'
+   transmission gain; objective: the mean over objects of each object's misfit;
 2. **per object** (`OBJECT_SEARCH`), one object at a time with the scene-wide values fixed:
    its reflectivity, specular share, transmission, reverberation and crop size in beams (the
    empty turntable: its crop size only); objective: that object's misfit.
 
-An object's misfit is the mean squared standardised distance
-(`sim.crop_statistics.standardised_distance`) between its rendered and its real crops over
-every statistic. Rendered crops come from make-synthetic's own scene randomisation
+An object's misfit is the mean of log(1 + d^2) over every statistic, d the standardised
+distance (`sim.crop_statistics.standardised_distance`) between its rendered and its real crops. Rendered crops come from make-synthetic's own scene randomisation
 (`agents.simdata.synthetic.sample_draw`): ``draws`` scene draws per object, ``looks`` views of
 each at evenly spread aspects, with the same seeds in every trial (common random numbers, so two
 trials differ by their parameters only).
@@ -57,11 +56,15 @@ GLOBAL_SEARCH: dict[str, tuple[float, float]] = {
     "sidelobe_level_db": (-32.0, -10.0),
     "detection_range_bins": (0.0, 2.0),
     "speckle_looks": (1, 4),
-    "seafloor_reflectivity": (0.01, 0.2),
     "plate_reflectivity": (0.05, 0.6),
     "transmission_gain": (0.0, 1.5),
 }
-"""Search range of each scene-wide parameter (inside `SimAppearance.bounds`; integers stay integers)."""
+"""Search range of each scene-wide parameter (inside `SimAppearance.bounds`; integers stay integers).
+The seafloor's backscatter is not fitted: the real object crops show the plate, never the floor
+(the valve aside). In the two fits that included it the floor came out five times brighter than
+the physics default (0.144 and 0.147 against 0.03), filling the rendered crops' shadows, and
+sim-only accuracy on the real training sectors fell (seed 0: 0.08 and 0.26, against 0.34 at the
+physics defaults)."""
 OBJECT_SEARCH: dict[str, tuple[float, float]] = {
     "reflectivity": (0.05, 1.0),
     "specular": (0.0, 1.0),
@@ -169,9 +172,12 @@ def rendered_statistics(appearance: SimAppearance, config: CalibrationConfig, ob
 
 
 def misfit(rendered: dict, real: dict) -> float:
-    """One object's misfit: mean squared standardised distance over the statistics."""
-    distance = standardised_distance(rendered, real)
-    return float(np.mean(np.square(list(distance.values()))))
+    """One object's misfit: the mean over the statistics of log(1 + d^2), d the standardised
+    distance. A robust (Cauchy) loss: with squared distances one statistic far outside the real
+    spread (the dark fraction, whose real spread is tiny) outweighed all others, and the fit
+    bought it back with a seafloor five times brighter and a lower object-to-background contrast."""
+    distance = np.array(list(standardised_distance(rendered, real).values()))
+    return float(np.mean(np.log1p(distance * distance)))
 
 
 # ----- the search -------------------------------------------------------------------------------
