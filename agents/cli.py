@@ -76,8 +76,19 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except (ActiveFLSError, OSError, ValueError) as error:
         name = " ".join(filter(None, (args.command, getattr(args, "target", None))))
-        print(f"active-fls {name}: error: {error}", file=sys.stderr)
+        print(f"active-fls {name}: error: {_describe(error)}", file=sys.stderr)
         return 2
+
+
+def _describe(error: Exception) -> str:
+    """The message of an error, with the OS's terse path errors spelt out."""
+    if isinstance(error, FileExistsError) and error.filename:
+        return f"{error.filename} is a file where a folder is needed (choose another path)"
+    if isinstance(error, NotADirectoryError) and error.filename:
+        return f"{error.filename}: part of this path is a file, not a folder (choose another path)"
+    if isinstance(error, PermissionError) and error.filename:
+        return f"no permission to write {error.filename}"
+    return str(error)
 
 
 if __name__ == "__main__":
