@@ -15,6 +15,14 @@ chosen from frame azimuths alone (no labels, no CNN) as the value that matches t
 distributions. Holding out whole odd sectors instead would put held-out frames 24-45 degrees from
 training and make the CNN look worse than it is at test time.
 
+One fixed validation set (`validation_split`), for fits that early-stop on real frames without
+cross-fitting (the sim-to-real experiment): in every other training sector (1, 5, 9, 13) cross-fit
+fold 1 is validation and fold 0 may be trained on, with the cross-fit guard band between them in
+neither; the other training sectors (3, 7, 11, 15) may be trained on whole. Validation frames then
+sit at least ``CROSSFIT_GUARD_DEG`` (at the cross-fit held-out distances) from the nearest frame a
+fit may draw, and about two thirds of the training frames stay available for training (fold 0 of
+every sector alone would leave about a third).
+
 ``random_frames_leaky``: the legacy frame-level random 70/15/15 split of the paper's public
 code. Neighbouring frames are 3.5 degrees apart and nearly identical, so it leaks.
 """
@@ -70,6 +78,23 @@ def crossfit_member(azimuth_deg: np.ndarray) -> np.ndarray:
     member[np.abs(offset - SECTOR_WIDTH_DEG / 2) < CROSSFIT_GUARD_DEG / 2] = NO_FOLD
     member[sector_partition(azimuth) != TRAIN] = NO_FOLD
     return member
+
+
+VALIDATION_SECTOR_PERIOD = 4
+"""`validation_split` takes its validation frames from the training sectors s with
+``s % VALIDATION_SECTOR_PERIOD == 1`` (every other training sector)."""
+
+
+def validation_split(azimuth_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(validation, pool) masks of the fixed validation split (module docstring): validation frames,
+    and the training-sector frames a fit may train on; both empty outside the training partition."""
+    azimuth = np.asarray(azimuth_deg, dtype=np.float64)
+    sector, _ = _sector_position(azimuth)
+    member = crossfit_member(azimuth)
+    split_sector = sector % VALIDATION_SECTOR_PERIOD == 1
+    validation = split_sector & (member == 1)
+    pool = (sector_partition(azimuth) == TRAIN) & (~split_sector | (member == 0))
+    return validation, pool
 
 
 def random_frame_partition(num_frames: int, rng: np.random.Generator,

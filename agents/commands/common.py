@@ -101,4 +101,8 @@ def calibrated_appearance(args: argparse.Namespace):
 
     if args.calibration == "none":
         return SimAppearance()
+    if args.calibration == SHIPPED and not CALIBRATION_FILE.is_file():
+        raise ValueError(f"--calibration shipped (the default): {CALIBRATION_FILE} does not exist yet; make it with "
+                         f"`active-fls calibrate-sim --out {CALIBRATION_FILE}`, or pass --calibration FILE, or "
+                         "--calibration none for the physics defaults")
     return load_calibration(CALIBRATION_FILE if args.calibration == SHIPPED else Path(args.calibration))

@@ -184,9 +184,11 @@ def plot_sim2real(summary: dict, path: Path) -> None:
         mean = np.array([arms[arm][k]["mean"] for k in shots])
         std = np.array([arms[arm][k]["std"] for k in shots])
         axis.errorbar(x, mean, yerr=std, fmt=style, capsize=3, label=arm)
-    sim = arms["sim_only"]
-    axis.axhspan(sim["mean"] - sim["std"], sim["mean"] + sim["std"], color="tab:green", alpha=0.2)
-    axis.axhline(sim["mean"], color="tab:green", label="sim_only (k = 0)")
+    for arm, colour in (("sim_only", "tab:green"), ("sim_only_uncalibrated", "tab:olive"),
+                        ("sim_only_synthetic_val", "tab:cyan")):
+        sim = arms[arm]
+        axis.axhspan(sim["mean"] - sim["std"], sim["mean"] + sim["std"], color=colour, alpha=0.2)
+        axis.axhline(sim["mean"], color=colour, label=f"{arm} (k = 0)")
     axis.axhline(summary["chance"], color="grey", linestyle=":", label="chance")
     axis.set_xticks(x, shots)
     axis.set_xlabel("real training images per object (k)")

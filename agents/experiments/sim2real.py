@@ -4,21 +4,47 @@ Arms, each over ``seeds`` seeds, all scored as single-look accuracy on the real 
 frames (even sectors, guard bands dropped; models/splits.py):
 
 - ``real_only`` at k: a fresh CNN trained on k real images per object, drawn from the training
-  (odd) sectors of that object's sequences, for k in ``shots`` (``all``: every training frame);
-- ``sim_only``: a CNN trained on a domain-randomised synthetic set alone (agents/simdata/synthetic.py);
-- ``sim_pretrained`` at k: that sim CNN fine-tuned on the same k real images as ``real_only``.
+  pool of that object's sequences, for k in ``shots`` (``all``: every pool frame);
+- ``sim_only``: a CNN trained on the synthetic set (agents/simdata/synthetic.py) rendered with the
+  calibrated appearance (the command's ``--calibration``, by default the shipped
+  sim/assets/aris_calibration.json);
+- ``sim_only_uncalibrated``: the same, on the same synthetic-set settings rendered with the
+  physics defaults (``SimAppearance()``): what the physics alone buys, and against ``sim_only``
+  what the calibration adds;
+- ``sim_only_synthetic_val``: the same fit as ``sim_only``, early-stopped on the held-out
+  synthetic set instead of real frames: the one arm that no real label touches;
+- ``sim_pretrained`` at k: the ``sim_only`` CNN fine-tuned on the same k real images as ``real_only``.
 
-Every fit runs a fixed number of optimiser steps (no early stopping, so no test or validation
-frame steers training) with the augmentation and optimiser of models/train_cnn.py, the same
-for every arm. Each arm/seed result is
-cached as ``DIR/results/<arm>-<k>-seed<s>.json`` with the config hash, and each sim CNN as
-``DIR/models/sim-seed<s>.pt``, so an interrupted run resumes where it stopped.
+Training to convergence. Every fit early-stops (``models.train_cnn.fit`` with ``val_idx``: best
+validation accuracy, then NLL; ``cnn.patience`` epochs without improvement end it) within an
+epoch budget of ``cnn.max_epochs``, the length of its one-cycle schedule, with the augmentation
+and optimiser of models/train_cnn.py, the same for every arm. A training set smaller than
+``epoch_views`` is repeated to about that many views an epoch, so that patience and budget mean a
+similar number of optimiser steps at every k.
 
-Active recognition (``DIR/active/``): the seed-0 sim CNN, calibrated on a held-out synthetic
-set, becomes a checkpoint ``DIR/active/sim_cnn/cnn.pt``; a ``proposed`` PPO policy is trained on
-the look table of that held-out sim set (sim episodes only) and evaluated, beside greedy_eig,
-sweep and all_views, on real test episodes, (a) with the sim CNN's beliefs (a system trained
-entirely in sim) and (b) with a real CNN's beliefs when one is given (policy transfer alone).
+Validation frames (``models.splits.validation_split``): one fixed set of real training-sector
+frames, the second half of every other training sector (1, 5, 9, 13) of every sequence. The
+k-shot pools draw only from the rest of the training sectors, minus the cross-fit guard band
+between the two halves of a split sector, so validation frames lie at least 5 degrees from any
+frame a fit may train on, at the distances test frames lie from the training sectors; the pool
+keeps about two thirds of the training frames. ``real_only``, ``sim_pretrained``, ``sim_only`` and
+``sim_only_uncalibrated`` stop on these real labelled frames, so the sim-only arms there use real
+labels to pick their epoch (none for their gradients): not strictly zero real labels.
+``sim_only_synthetic_val`` stops on the held-out synthetic set and is. Test-sector frames steer
+nothing: each fit is scored on them once, after it ends.
+
+Each arm/seed result is cached as ``DIR/results/<arm>-<k>-seed<s>.json`` with the hash of the
+settings fits depend on (``Sim2RealConfig.fits_hash``: not seeds, shots or the active part's),
+and each sim CNN as ``DIR/models/sim-<synthetic set hash>-<stopping>-seed<s>.pt`` (with its fit
+record beside it, ``.json``), so an interrupted run resumes where it stopped and arms on the same
+synthetic set and stopping share one fit.
+
+Active recognition (``DIR/active/``): the seed-0 ``sim_only`` CNN, calibrated on the held-out
+synthetic set, becomes a checkpoint ``DIR/active/sim_cnn/cnn.pt``; a ``proposed`` PPO policy is
+trained on the look table of that held-out sim set (sim episodes only) and evaluated, beside
+greedy_eig, sweep and all_views, on clean real test episodes, (a) with the sim CNN's beliefs (a
+system trained entirely in sim: ``active.sim_trained``) and (b) with a real CNN's beliefs when one
+is given (policy transfer alone).
 
 Outputs: ``DIR/sim2real.json`` (``{"arms": {...}, "active": {...}, ...}``),
 ``DIR/sim2real.png`` (accuracy against k per arm).
@@ -42,20 +68,44 @@ from models.io import write_atomic
 from models.calibration import confusion_counts, confusion_probabilities, fit_temperature, softmax
 from models.cnn import CNNCheckpoint, load_weights, save_weights
 from models.preprocess import preprocess
-from models.splits import TEST, TRAIN
+from models.splits import TEST, validation_split
 from models.train_cnn import FrameSet, fit, load_frames, predict_logits
 from models.turntable import Task, TurntableDataset
 from models.threads import set_torch_threads
 from agents.experiments.sim2real_config import SHOTS, Sim2RealConfig
 
-def _epochs_for(steps: int, images: int, batch_size: int) -> int:
-    """Whole epochs closest to `steps` optimiser steps over `images` images (at least one)."""
-    return max(1, round(steps / max(1, int(np.ceil(images / batch_size)))))
+REAL_VALIDATION, SYNTHETIC_VALIDATION = "real", "synthetic"
+"""What a fit early-stops on: the real validation frames or the held-out synthetic set."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SimArm:
+    """A sim-only arm: the synthetic set its CNN fits and what that fit early-stops on."""
+
+    calibrated: bool
+    """`Sim2RealConfig.synthetic` (calibrated appearance) or its physics-default twin."""
+    stopping: str
+    """`REAL_VALIDATION` or `SYNTHETIC_VALIDATION`."""
+
+
+SIM_ARMS = {
+    "sim_only": SimArm(calibrated=True, stopping=REAL_VALIDATION),
+    "sim_only_uncalibrated": SimArm(calibrated=False, stopping=REAL_VALIDATION),
+    "sim_only_synthetic_val": SimArm(calibrated=True, stopping=SYNTHETIC_VALIDATION),
+}
+"""The sim-only arms (module docstring); ``sim_pretrained`` and the active part use ``sim_only``'s CNN."""
+SHOT_ARMS = ("real_only", "sim_pretrained")
+"""The arms run at every k of ``shots``."""
+
+
+def validation_indices(frames: FrameSet) -> np.ndarray:
+    """The fixed real validation frames (models.splits.validation_split)."""
+    return np.flatnonzero(validation_split(frames.azimuth_deg)[0])
 
 
 def k_shot_indices(frames: FrameSet, k: str, rng: np.random.Generator) -> np.ndarray:
-    """k training-sector frames per class, uniformly from all of its sequences (``all``: every one)."""
-    pool = np.flatnonzero(frames.partition == TRAIN)
+    """k pool frames per class, uniformly from all of its sequences (``all``: every one)."""
+    pool = np.flatnonzero(validation_split(frames.azimuth_deg)[1])
     if k == "all":
         return pool
     picks = []
@@ -63,6 +113,20 @@ def k_shot_indices(frames: FrameSet, k: str, rng: np.random.Generator) -> np.nda
         candidates = pool[frames.labels[pool] == label]
         picks.append(rng.choice(candidates, size=min(int(k), candidates.size), replace=False))
     return np.sort(np.concatenate(picks))
+
+
+def epoch_indices(index: np.ndarray, epoch_views: int) -> np.ndarray:
+    """`index` repeated a whole number of times to about `epoch_views` entries (at least once)."""
+    return np.tile(index, max(1, round(epoch_views / index.size)))
+
+
+def stacked(first: FrameSet, second: FrameSet) -> FrameSet:
+    """`first` then `second` as one set (second's frames at index + len(first)): a fit trains on
+    one and early-stops on the other."""
+    return FrameSet(first.images + second.images,
+                    *(np.concatenate([getattr(first, name), getattr(second, name)])
+                      for name in ("labels", "azimuth_deg", "sequence", "partition", "fold")),
+                    first.paths + second.paths)
 
 
 class Sim2RealExperiment:
@@ -77,7 +141,7 @@ class Sim2RealExperiment:
         self.real_cnn_dir = real_cnn_dir
         self.progress = progress
         self._real: FrameSet | None = None
-        self._sim: FrameSet | None = None
+        self._synthetic: dict[str, FrameSet] = {}  # by synthetic config hash
         self._test_views: list[np.ndarray] | None = None
         self._class_names: tuple[str, ...] = ()
 
@@ -94,100 +158,102 @@ class Sim2RealExperiment:
             dataset = self._open(self.data_dir)
             self._class_names = dataset.class_names
             self._real = load_frames(dataset, "sector", 0)
-            test = np.flatnonzero(self._real.partition == TEST)
-            self._test_views = [preprocess(self._real.images[i]) for i in test]
         return self._real
 
-    def sim(self, executor: Executor | None = None) -> FrameSet:
-        if self._sim is None:
-            generate(self.config.synthetic, self.sim_dir(self.config.synthetic), progress=self.progress,
-                     executor=executor)
-            dataset = self._open(self.sim_dir(self.config.synthetic))
+    def synthetic(self, synthetic: SyntheticConfig, executor: Executor | None = None) -> FrameSet:
+        """The frames of synthetic set `synthetic` (rendered first where missing)."""
+        if synthetic.config_hash not in self._synthetic:
+            generate(synthetic, self.sim_dir(synthetic), progress=self.progress, executor=executor)
+            dataset = self._open(self.sim_dir(synthetic))
             self.real()
             if dataset.class_names != self._class_names:
                 raise ValueError(f"synthetic classes {dataset.class_names} differ from the real {self._class_names}")
-            self._sim = load_frames(dataset, "sector", 0)
-        return self._sim
+            self._synthetic[synthetic.config_hash] = load_frames(dataset, "sector", 0)
+        return self._synthetic[synthetic.config_hash]
+
+    def arm_synthetic(self, arm: SimArm) -> SyntheticConfig:
+        return self.config.synthetic if arm.calibrated else self.config.uncalibrated_synthetic
 
     def test_accuracy(self, model) -> float:
         frames = self.real()
-        labels = frames.labels[frames.partition == TEST]
-        return float((predict_logits(model, self._test_views).argmax(1) == labels).mean())
+        test = np.flatnonzero(frames.partition == TEST)
+        if self._test_views is None:
+            self._test_views = [preprocess(frames.images[i]) for i in test]
+        return float((predict_logits(model, self._test_views).argmax(1) == frames.labels[test]).mean())
 
-    # ----- cached fits ------------------------------------------------------------------------
+    # ----- fits ---------------------------------------------------------------------------------
 
-    def _result_path(self, arm: str, k: str | None, seed: int) -> Path:
-        return self.out_dir / "results" / f"{arm}-{k or 'sim'}-seed{seed}.json"
-
-    def _cached(self, path: Path) -> dict | None:
-        if path.is_file():
-            result = json.loads(path.read_text())
-            if result.get("config_hash") == self.config.config_hash:
-                return result
-        return None
-
-    def _store(self, path: Path, result: dict) -> dict:
-        result = dict(result, config_hash=self.config.config_hash)
-        write_atomic(path, json.dumps(result, indent=2).encode())
-        return result
-
-    def sim_model(self, seed: int):
-        """The sim CNN of `seed` (trained once, then loaded from DIR/models)."""
-        path = self.out_dir / "models" / f"sim-seed{seed}.pt"
-        sim = self.sim()
-        cfg = self.config
-        if path.is_file():
-            model, tag = load_weights(path)
-            if tag == cfg.config_hash:
-                return model
-        index = np.arange(len(sim.labels))
-        epochs = _epochs_for(cfg.sim_steps, index.size, cfg.cnn.batch_size)
-        model = fit(sim, index, None, len(self._class_names), cfg.cnn, seed=1000 + seed, epochs=epochs,
-                    desc=f"sim cnn seed {seed}").model
-        path.parent.mkdir(parents=True, exist_ok=True)
-        save_weights(path, model, cfg.config_hash)
-        return model
-
-    def run_arm(self, arm: str, k: str | None, seed: int) -> dict:
-        path = self._result_path(arm, k, seed)
-        cached = self._cached(path)
-        if cached is not None:
-            return cached
+    def _fit(self, frames: FrameSet, train_idx: np.ndarray, val_idx: np.ndarray, seed: int, desc: str,
+             init_state_dict: dict | None = None):
+        """One early-stopped fit (module docstring): the model and its record (epochs, steps, seconds)."""
         cfg = self.config
         started = time.perf_counter()
-        if arm == "sim_only":
-            model = self.sim_model(seed)
-            images = len(self.sim().labels)
+        train = epoch_indices(train_idx, cfg.epoch_views)
+        result = fit(frames, train, val_idx, len(self._class_names), cfg.cnn, seed=seed, desc=desc,
+                     init_state_dict=init_state_dict)
+        record = {"best_epoch": result.best_epoch, "epochs_run": len(result.history),
+                  "steps": len(result.history) * int(np.ceil(train.size / cfg.cnn.batch_size)),
+                  "val_accuracy": result.history[result.best_epoch - 1]["val_accuracy"],
+                  "fit_seconds": round(time.perf_counter() - started, 1)}
+        return result.model, record
+
+    def sim_model(self, name: str, seed: int):
+        """The CNN of sim arm `name` and seed (fitted once, then loaded from DIR/models) and its fit record."""
+        arm = SIM_ARMS[name]
+        synthetic = self.arm_synthetic(arm)
+        path = self.out_dir / "models" / f"sim-{synthetic.config_hash}-{arm.stopping}-seed{seed}.pt"
+        record_path = path.with_suffix(".json")
+        cfg = self.config
+        if path.is_file() and record_path.is_file():
+            model, tag = load_weights(path)
+            if tag == cfg.fits_hash:
+                return model, json.loads(record_path.read_text())
+        sim = self.synthetic(synthetic)
+        stop = self.real() if arm.stopping == REAL_VALIDATION else self.synthetic(cfg.heldout_synthetic)
+        val_idx = validation_indices(stop) if arm.stopping == REAL_VALIDATION else np.arange(len(stop.labels))
+        model, record = self._fit(stacked(sim, stop), np.arange(len(sim.labels)), len(sim.labels) + val_idx,
+                                  seed=1000 + seed, desc=f"{name} seed {seed}")
+        save_weights(path, model, cfg.fits_hash)
+        write_atomic(record_path, json.dumps(record, indent=2).encode())
+        return model, record
+
+    def run_arm(self, arm: str, k: str | None, seed: int) -> dict:
+        path = self.out_dir / "results" / f"{arm}-{k or 'sim'}-seed{seed}.json"
+        if path.is_file():
+            cached = json.loads(path.read_text())
+            if cached.get("fits_hash") == self.config.fits_hash:
+                return cached
+        started = time.perf_counter()
+        if arm in SIM_ARMS:
+            model, record = self.sim_model(arm, seed)
+            stopped_on = SIM_ARMS[arm].stopping
+            images = len(self.synthetic(self.arm_synthetic(SIM_ARMS[arm])).labels)
         else:
             real = self.real()
             index = k_shot_indices(real, k, np.random.default_rng([seed, SHOTS.index(k)]))
-            images = int(index.size)
-            if arm == "real_only":
-                epochs = _epochs_for(cfg.real_steps, index.size, cfg.cnn.batch_size)
-                model = fit(real, index, None, len(self._class_names), cfg.cnn, seed=seed, epochs=epochs,
-                            desc=f"real k={k} seed {seed}").model
-            else:
-                init = self.sim_model(seed).state_dict()
-                epochs = _epochs_for(cfg.finetune_steps, index.size, cfg.cnn.batch_size)
-                model = fit(real, index, None, len(self._class_names), cfg.cnn, seed=seed, epochs=epochs,
-                            desc=f"fine-tune k={k} seed {seed}", init_state_dict=init).model
-        return self._store(path, {"arm": arm, "k": k, "seed": seed, "train_images": images,
-                                  "test_accuracy": self.test_accuracy(model),
-                                  "seconds": round(time.perf_counter() - started, 1)})
+            images, stopped_on = int(index.size), REAL_VALIDATION
+            init = self.sim_model("sim_only", seed)[0].state_dict() if arm == "sim_pretrained" else None
+            model, record = self._fit(real, index, validation_indices(real), seed=seed,
+                                      desc=f"{arm} k={k} seed {seed}", init_state_dict=init)
+        result = {"arm": arm, "k": k, "seed": seed, "train_images": images, "stopped_on": stopped_on,
+                  **record, "test_accuracy": self.test_accuracy(model),
+                  "seconds": round(time.perf_counter() - started, 1), "fits_hash": self.config.fits_hash}
+        write_atomic(path, json.dumps(result, indent=2).encode())
+        return result
 
     # ----- the active-recognition part ---------------------------------------------------------
 
     def sim_cnn_checkpoint(self) -> Path:
-        """The seed-0 sim CNN as a look-table checkpoint, calibrated on the held-out sim set."""
+        """The seed-0 ``sim_only`` CNN as a look-table checkpoint, calibrated on the held-out sim set."""
         cnn_dir = self.out_dir / "active" / "sim_cnn"
         checkpoint = cnn_checkpoint(cnn_dir)
         heldout_dir = generate(self.config.heldout_synthetic, self.sim_dir(self.config.heldout_synthetic),
                                progress=self.progress)
         if checkpoint.is_file():
-            if CNNCheckpoint.load(checkpoint).experiment_hash == self.config.config_hash:
+            if CNNCheckpoint.load(checkpoint).experiment_hash == self.config.fits_hash:
                 return cnn_dir
-        model = self.sim_model(0)
-        train = self.sim()
+        model = self.sim_model("sim_only", 0)[0]
+        train = self.synthetic(self.config.synthetic)
         heldout = load_frames(self._open(heldout_dir), "sector", 0)
         logits = predict_logits(model, [preprocess(image) for image in heldout.images])
         temperature = fit_temperature(logits, heldout.labels)
@@ -199,7 +265,7 @@ class Sim2RealExperiment:
             class_prior=np.bincount(train.labels, minlength=classes) / len(train.labels),
             temperature=temperature, heldout_confusion=confusion_probabilities(counts),
             data_manifest_hash=self._open(self.sim_dir(self.config.synthetic)).manifest_hash(),
-            train_config=dataclasses.asdict(self.config.cnn), experiment_hash=self.config.config_hash,
+            train_config=dataclasses.asdict(self.config.cnn), experiment_hash=self.config.fits_hash,
         ).save(checkpoint)
         return cnn_dir
 
@@ -239,8 +305,11 @@ class Sim2RealExperiment:
             results[name] = {agent: {key: m[key] for key in ("final_accuracy", "accuracy_by_observations",
                                                               "mean_observations", "steps_to_90")}
                              for agent, m in report["conditions"]["clean"]["agents"].items()}
+        sim_trained = results["real_episodes_sim_cnn"]["proposed"]
         return {"policy_dir": str(policy_dir), "policy_timesteps": cfg.policy_timesteps,
-                "episodes": cfg.policy_episodes, "condition": "clean", "results": results}
+                "episodes": cfg.policy_episodes, "condition": "clean",
+                "sim_trained": {key: sim_trained[key] for key in ("final_accuracy", "mean_observations")},
+                "results": results}
 
     # ----- everything ---------------------------------------------------------------------------
 
@@ -252,25 +321,32 @@ class Sim2RealExperiment:
         cfg = self.config
         set_torch_threads(cfg.cnn.threads)
         executor = executor or LocalExecutor()
-        self.real()
-        self.sim(executor)
-        sim_jobs = [("sim_only", None, s) for s in range(cfg.seeds)]
-        jobs = [(arm, k, s) for s in range(cfg.seeds) for k in cfg.shots for arm in ("real_only", "sim_pretrained")]
+        real = self.real()
+        for synthetic in (cfg.synthetic, cfg.uncalibrated_synthetic, cfg.heldout_synthetic):
+            self.synthetic(synthetic, executor)
+        sim_jobs = [(arm, None, s) for s in range(cfg.seeds) for arm in SIM_ARMS]
+        jobs = [(arm, k, s) for s in range(cfg.seeds) for k in cfg.shots for arm in SHOT_ARMS]
         results = []
         for batch, desc in ((sim_jobs, "sim2real sim CNNs"), (jobs, "sim2real arms")):
             results += executor.map(_arm_task, batch, shared=self, desc=desc, unit="fit", progress=self.progress)
-        self.real()
-        summary: dict = {"arms": {"real_only": {}, "sim_pretrained": {}}}
-        for arm in ("real_only", "sim_pretrained"):
-            for k in cfg.shots:
-                summary["arms"][arm][k] = _mean_std([r["test_accuracy"] for r in results if r["arm"] == arm and r["k"] == k])
-        summary["arms"]["sim_only"] = _mean_std([r["test_accuracy"] for r in results if r["arm"] == "sim_only"])
-        summary["chance"] = 1.0 / len(self._class_names)
-        summary["per_seed"] = results
-        summary["active"] = self.active() if cfg.policy_timesteps > 0 else None
-        summary["config"] = cfg.to_json()
-        summary["config_hash"] = cfg.config_hash
-        summary["test_frames"] = int((self.real().partition == TEST).sum())
+        arms: dict = {arm: {k: _mean_std([r["test_accuracy"] for r in results if r["arm"] == arm and r["k"] == k])
+                            for k in cfg.shots} for arm in SHOT_ARMS}
+        arms.update({arm: _mean_std([r["test_accuracy"] for r in results if r["arm"] == arm]) for arm in SIM_ARMS})
+        validation, pool = validation_split(real.azimuth_deg)
+        summary = {
+            "arms": arms,
+            "calibrated": cfg.calibrated,
+            "stopped_on": {**{arm: spec.stopping for arm, spec in SIM_ARMS.items()},
+                           **{arm: REAL_VALIDATION for arm in SHOT_ARMS}},
+            "validation": {"real_frames": int(validation.sum()), "pool_frames": int(pool.sum()),
+                           "synthetic_frames": len(self.synthetic(cfg.heldout_synthetic).labels)},
+            "chance": 1.0 / len(self._class_names),
+            "per_seed": results,
+            "active": self.active() if cfg.policy_timesteps > 0 else None,
+            "config": cfg.to_json(),
+            "config_hash": cfg.config_hash,
+            "test_frames": int((real.partition == TEST).sum()),
+        }
         write_atomic(self.out_dir / "sim2real.json", json.dumps(summary, indent=2).encode())
         plot_sim2real(summary, self.out_dir / "sim2real.png")
         return summary

@@ -8,15 +8,16 @@ import json
 
 from agents.simdata.config import SyntheticConfig
 from models.cnn_train_config import CNNTrainConfig
+from sim.appearance import SimAppearance
 
 
 SHOTS = ("5", "10", "30", "all")
-"""Real images per object of the few-shot arms (``all``: every training-sector frame)."""
+"""Real images per object of the few-shot arms (``all``: every pool frame)."""
 
 
 @dataclasses.dataclass(frozen=True)
 class Sim2RealConfig:
-    """One sim-to-real experiment (every knob; its hash keys the cached results)."""
+    """One sim-to-real experiment (every knob; `fits_hash` keys the cached fits)."""
 
     seeds: int = 3
     """Seeds per arm (0..seeds-1): the k-shot draw, the init and the augmentation."""
@@ -24,20 +25,20 @@ class Sim2RealConfig:
     """k values of real_only and sim_pretrained."""
     synthetic: SyntheticConfig = dataclasses.field(
         default_factory=lambda: SyntheticConfig(per_object=6, frames=48, seed=0))
-    """The sim training set."""
+    """The sim training set, rendered with the calibrated appearance (:meth:`with_appearance`; the
+    ``sim_only_uncalibrated`` arm renders the same settings with the physics defaults)."""
     heldout_synthetic: SyntheticConfig = dataclasses.field(
         default_factory=lambda: SyntheticConfig(per_object=2, frames=64, seed=1))
-    """Sim targets the sim CNN never fits: its temperature and the sim PPO episodes."""
+    """Sim targets the sim CNN never fits (same appearance as `synthetic`): the early stopping of
+    ``sim_only_synthetic_val``, the sim CNN's temperature and the sim PPO episodes."""
     cnn: CNNTrainConfig = dataclasses.field(
         default_factory=lambda: CNNTrainConfig(width=16, batch_size=64, learning_rate=3e-3, threads=1))
-    """Architecture, optimiser and augmentation of every fit."""
-    sim_steps: int = 500
-    """Optimiser steps of sim training."""
-    real_steps: int = 150
-    """Optimiser steps of real-only training, at every k."""
-    finetune_steps: int = 150
-    """Optimiser steps of fine-tuning the sim CNN, at every k (same optimiser as from scratch:
-    a lower peak learning rate, 1e-3, kept too much of the sim features; docs/sim2real.md)."""
+    """Architecture, optimiser and augmentation of every fit; its ``max_epochs`` is every fit's
+    epoch budget (the one-cycle schedule's length) and its ``patience`` the early stopping's."""
+    epoch_views: int = 1024
+    """Training views per epoch at least: a smaller training set is repeated (each repeat freshly
+    augmented) to about this many, so that an epoch, the patience and the budget mean a similar
+    number of optimiser steps at every k (5 images per object would otherwise get 2 steps an epoch)."""
     policy_timesteps: int = 30_000
     """PPO env steps of the sim-trained policy (0 skips the active-recognition part)."""
     policy_episodes: int = 1000
@@ -51,16 +52,47 @@ class Sim2RealConfig:
         unknown = set(self.shots) - set(SHOTS)
         if unknown:
             raise ValueError(f"unknown shots {sorted(unknown)}; choose from {SHOTS}")
-        for name in ("sim_steps", "real_steps", "finetune_steps"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.epoch_views < 1:
+            raise ValueError(f"epoch_views must be >= 1, got {self.epoch_views}")
+
+    def with_appearance(self, appearance: SimAppearance) -> Sim2RealConfig:
+        """This config with both synthetic sets rendered with `appearance` (the calibrated one)."""
+        return dataclasses.replace(self, synthetic=dataclasses.replace(self.synthetic, appearance=appearance),
+                                   heldout_synthetic=dataclasses.replace(self.heldout_synthetic, appearance=appearance))
+
+    @property
+    def uncalibrated_synthetic(self) -> SyntheticConfig:
+        """`synthetic` with the physics-default appearance (the ``sim_only_uncalibrated`` arm)."""
+        return dataclasses.replace(self.synthetic, appearance=SimAppearance())
+
+    @property
+    def calibrated(self) -> bool:
+        """Whether `synthetic` differs from the physics defaults at all."""
+        return self.synthetic.appearance != SimAppearance()
 
     def to_json(self) -> dict:
-        return json.loads(json.dumps(dataclasses.asdict(self), default=str))
+        data = json.loads(json.dumps(dataclasses.asdict(self), default=str))
+        for name in ("synthetic", "heldout_synthetic"):  # the appearance as its flat named parameters
+            data[name] = getattr(self, name).to_json()
+        return data
 
     @property
     def config_hash(self) -> str:
-        return hashlib.sha256(json.dumps(self.to_json(), sort_keys=True).encode()).hexdigest()[:16]
+        return _hash(self.to_json())
+
+    @property
+    def fits_hash(self) -> str:
+        """Hash of the settings a fit depends on (`config_hash` without `NOT_IN_FITS`): it keys the
+        cached fits, so more seeds or shots, or another active part, reuse every fit already made."""
+        return _hash({name: value for name, value in self.to_json().items() if name not in NOT_IN_FITS})
+
+
+NOT_IN_FITS = ("seeds", "shots", "policy_timesteps", "policy_episodes", "perturbed_draws")
+"""Settings no fit depends on (a fit's seeds and k-shot draw come from its own seed and k)."""
+
+
+def _hash(data: dict) -> str:
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
 QUICK = Sim2RealConfig(
@@ -68,10 +100,8 @@ QUICK = Sim2RealConfig(
     shots=("5", "all"),
     synthetic=SyntheticConfig(per_object=1, frames=16, seed=0),
     heldout_synthetic=SyntheticConfig(per_object=1, frames=32, seed=1),
-    cnn=CNNTrainConfig(width=4, batch_size=32, threads=1),
-    sim_steps=4,
-    real_steps=4,
-    finetune_steps=4,
+    cnn=CNNTrainConfig(width=4, batch_size=32, threads=1, max_epochs=2, patience=1),
+    epoch_views=64,
     policy_timesteps=256,
     policy_episodes=20,
 )
