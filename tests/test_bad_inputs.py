@@ -96,6 +96,7 @@ CASES = [
     ("render-distance-100", "render --distance-m 100 --out {root}/v", 2, "--distance-m"),
     ("render-out-is-a-file", "render --out {a_file}", 2, "a-file"),
     ("experiment-seeds-0", "experiment sim2real --out {root}/e --seeds 0", 2, "--seeds"),
+    ("experiment-calibration-not-json", "experiment sim2real --out {root}/e --calibration {a_file}", 2, "a-file"),
     ("demo-seed-negative", "demo --seed -1", 2, "--seed"),
     ("bench-perception-repeats-0", "bench perception --repeats 0", 2, "--repeats"),
 ]

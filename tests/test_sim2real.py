@@ -12,8 +12,8 @@ import torch
 
 import agents.experiments.sim2real as sim2real
 from agents.cli import main
-from agents.experiments.sim2real import (SIM_ARMS, Sim2RealExperiment, epoch_indices, k_shot_indices,
-                                         validation_indices)
+from agents.experiments.sim2real import (SIM_ARMS, Sim2RealExperiment, epoch_indices, every_nth_of_each_sequence,
+                                         k_shot_indices, validation_indices)
 from agents.experiments.sim2real_config import QUICK, SHOTS
 from models.splits import CROSSFIT_GUARD_DEG, TEST, TRAIN, crossfit_member, sector_partition
 from models.train_cnn import FrameSet
@@ -62,6 +62,11 @@ def test_validation_frames_are_disjoint_from_every_pool_and_the_test_sectors():
         same = drawn[frames.sequence[drawn] == frames.sequence[v]]
         gap = np.abs(frames.azimuth_deg[same] - frames.azimuth_deg[v]) % 360.0
         assert np.minimum(gap, 360.0 - gap).min() >= CROSSFIT_GUARD_DEG
+
+
+def test_the_synthetic_stopping_set_takes_every_nth_frame_of_each_sequence():
+    frames = _frames(classes=2, lengths=(10, 7))
+    assert every_nth_of_each_sequence(frames, 4).tolist() == [0, 4, 8, 10, 14, 17, 21, 25, 27, 31]
 
 
 def test_small_training_sets_are_repeated_to_an_epoch():

@@ -12,7 +12,8 @@ frames (even sectors, guard bands dropped; models/splits.py):
   physics defaults (``SimAppearance()``): what the physics alone buys, and against ``sim_only``
   what the calibration adds;
 - ``sim_only_synthetic_val``: the same fit as ``sim_only``, early-stopped on the held-out
-  synthetic set instead of real frames: the one arm that no real label touches;
+  synthetic set (every ``synthetic_validation_every``-th frame of each sequence) instead of real
+  frames: the one arm that no real label touches;
 - ``sim_pretrained`` at k: the ``sim_only`` CNN fine-tuned on the same k real images as ``real_only``.
 
 Training to convergence. Every fit early-stops (``models.train_cnn.fit`` with ``val_idx``: best
@@ -101,6 +102,12 @@ SHOT_ARMS = ("real_only", "sim_pretrained")
 def validation_indices(frames: FrameSet) -> np.ndarray:
     """The fixed real validation frames (models.splits.validation_split)."""
     return np.flatnonzero(validation_split(frames.azimuth_deg)[0])
+
+
+def every_nth_of_each_sequence(frames: FrameSet, n: int) -> np.ndarray:
+    """Frames 0, n, 2n, ... of every sequence (sequences are contiguous, in load order)."""
+    first = np.searchsorted(frames.sequence, frames.sequence)
+    return np.flatnonzero((np.arange(frames.sequence.size) - first) % n == 0)
 
 
 def k_shot_indices(frames: FrameSet, k: str, rng: np.random.Generator) -> np.ndarray:
@@ -210,7 +217,8 @@ class Sim2RealExperiment:
                 return model, json.loads(record_path.read_text())
         sim = self.synthetic(synthetic)
         stop = self.real() if arm.stopping == REAL_VALIDATION else self.synthetic(cfg.heldout_synthetic)
-        val_idx = validation_indices(stop) if arm.stopping == REAL_VALIDATION else np.arange(len(stop.labels))
+        val_idx = (validation_indices(stop) if arm.stopping == REAL_VALIDATION
+                   else every_nth_of_each_sequence(stop, cfg.synthetic_validation_every))
         model, record = self._fit(stacked(sim, stop), np.arange(len(sim.labels)), len(sim.labels) + val_idx,
                                   seed=1000 + seed, desc=f"{name} seed {seed}")
         save_weights(path, model, cfg.fits_hash)
@@ -339,7 +347,8 @@ class Sim2RealExperiment:
             "stopped_on": {**{arm: spec.stopping for arm, spec in SIM_ARMS.items()},
                            **{arm: REAL_VALIDATION for arm in SHOT_ARMS}},
             "validation": {"real_frames": int(validation.sum()), "pool_frames": int(pool.sum()),
-                           "synthetic_frames": len(self.synthetic(cfg.heldout_synthetic).labels)},
+                           "synthetic_frames": every_nth_of_each_sequence(
+                               self.synthetic(cfg.heldout_synthetic), cfg.synthetic_validation_every).size},
             "chance": 1.0 / len(self._class_names),
             "per_seed": results,
             "active": self.active() if cfg.policy_timesteps > 0 else None,

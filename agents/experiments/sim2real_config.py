@@ -32,13 +32,22 @@ class Sim2RealConfig:
     """Sim targets the sim CNN never fits (same appearance as `synthetic`): the early stopping of
     ``sim_only_synthetic_val``, the sim CNN's temperature and the sim PPO episodes."""
     cnn: CNNTrainConfig = dataclasses.field(
-        default_factory=lambda: CNNTrainConfig(width=16, batch_size=64, learning_rate=3e-3, threads=1))
+        default_factory=lambda: CNNTrainConfig(width=16, batch_size=64, learning_rate=3e-3, threads=1,
+                                               max_epochs=80, patience=30))
     """Architecture, optimiser and augmentation of every fit; its ``max_epochs`` is every fit's
-    epoch budget (the one-cycle schedule's length) and its ``patience`` the early stopping's."""
+    epoch budget (the one-cycle schedule's length) and its ``patience`` the early stopping's.
+    Chosen on the real validation frames alone (docs/sim2real.md): under the one-cycle schedule
+    validation accuracy swings until the learning rate has come down, so the CNN default patience
+    of 8 stopped fits at epochs 23-26 of 40 whose validation accuracy, run on, kept rising to the
+    end (0.70 to 0.81, 0.77 to 0.84), and real_only on every pool frame reached 0.90 at 80 epochs
+    against 0.88 at 40. A patience of 30 outlasts the gaps between improvements seen in those curves."""
     epoch_views: int = 1024
     """Training views per epoch at least: a smaller training set is repeated (each repeat freshly
     augmented) to about this many, so that an epoch, the patience and the budget mean a similar
     number of optimiser steps at every k (5 images per object would otherwise get 2 steps an epoch)."""
+    synthetic_validation_every: int = 4
+    """``sim_only_synthetic_val`` early-stops on every this many frames of each held-out synthetic
+    sequence (all of them would make its epochs cost twice a sim_only epoch)."""
     policy_timesteps: int = 30_000
     """PPO env steps of the sim-trained policy (0 skips the active-recognition part)."""
     policy_episodes: int = 1000
@@ -52,8 +61,9 @@ class Sim2RealConfig:
         unknown = set(self.shots) - set(SHOTS)
         if unknown:
             raise ValueError(f"unknown shots {sorted(unknown)}; choose from {SHOTS}")
-        if self.epoch_views < 1:
-            raise ValueError(f"epoch_views must be >= 1, got {self.epoch_views}")
+        for name in ("epoch_views", "synthetic_validation_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
     def with_appearance(self, appearance: SimAppearance) -> Sim2RealConfig:
         """This config with both synthetic sets rendered with `appearance` (the calibrated one)."""
