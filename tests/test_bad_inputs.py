@@ -110,6 +110,7 @@ CASES = [
     ("make-synthetic-bad-calibration", "make-synthetic --per-object 1 --frames 2 --out {root}/s --calibration {a_file}", 2,
      "calibration file"),
     ("experiment-seeds-0", "experiment sim2real --out {root}/e --seeds 0", 2, "--seeds"),
+    ("experiment-calibration-not-json", "experiment sim2real --out {root}/e --calibration {a_file}", 2, "a-file"),
     ("demo-seed-negative", "demo --seed -1", 2, "--seed"),
     ("bench-perception-repeats-0", "bench perception --repeats 0", 2, "--repeats"),
 ]
