@@ -70,7 +70,16 @@ def test_a_set_made_on_1_and_on_2_ray_workers_equals_the_local_one(tmp_path, loc
 
 
 def _task_workers():
-    return [p for p in psutil.process_iter(["cmdline"]) if (p.info["cmdline"] or [""])[0].startswith("ray::run_task")]
+    """Task workers of the Ray this test started (its raylet is a child of this process): a
+    worker of any other Ray on the machine (someone's running job) must never be killed."""
+    workers = []
+    for process in psutil.Process().children(recursive=True):
+        try:
+            if (process.cmdline() or [""])[0].startswith("ray::run_task"):
+                workers.append(process)
+        except psutil.Error:  # ended while we looked
+            pass
+    return workers
 
 
 def test_a_worker_killed_mid_task_is_retried_and_the_set_equals_an_uninterrupted_one(tmp_path, local_ray):
