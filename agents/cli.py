@@ -19,6 +19,7 @@ COMMANDS = {
     "train-cnn": ("agents.commands.cnn", "train, calibrate and evaluate the CNN observation model"),
     "classify": ("agents.commands.cnn", "print one JSON line of class posteriors per image"),
     "train-policy": ("agents.commands.train_policy", "train a PPO viewpoint policy on the train sectors"),
+    "choose-reward": ("agents.commands.choose_reward", "choose the PPO reward weights on training-sector episodes"),
     "evaluate": ("agents.commands.evaluate", "compare viewpoint agents on the test sectors"),
     "episode": ("agents.commands.episode", "play (and optionally record) one test episode"),
     "render": ("agents.commands.render", "render simulated sonar frames (one look, or a gallery)"),

@@ -162,3 +162,22 @@ def test_cli_defaults():
             parser.parse_args(["evaluate", "--out", "/tmp/r", *bad])
     with pytest.raises(SystemExit):
         parser.parse_args(["evaluate"])  # --out is required: no default overwrites the demo's report
+
+
+def test_seed_siblings_are_pooled_in_the_seed_table_not_listed_as_ablations(setup):
+    root, table, policies = setup
+    sibling = train_policy(TrainConfig(agent="proposed", out_dir=root / "proposed_seed1", timesteps=128, n_envs=2,
+                                       n_steps=64, batch_size=64, n_epochs=1, checkpoint_every=128, bench_steps=100,
+                                       seed=1), table=table)
+    config = EvaluateConfig(out_dir=root / "seeds", episodes=20, live_timing_episodes=0, conditions=("clean",),
+                            policy_dirs=(*policies.items(), ("proposed_seed1", sibling)))
+    report = evaluate(config, table=table)
+    spread = report["seed_spread"]["clean"]
+    assert list(spread) == ["proposed"] and spread["proposed"]["members"] == ["proposed", "proposed_seed1"]
+    agents = report["conditions"]["clean"]["agents"]
+    assert spread["proposed"]["final_accuracy"]["values"] == [agents["proposed"]["final_accuracy"],
+                                                              agents["proposed_seed1"]["final_accuracy"]]
+    markdown = (root / "seeds" / "report.md").read_text()
+    assert "## Across training seeds" in markdown and "| clean | proposed (2) |" in markdown
+    ablations = markdown.split("## Ablations")[1]
+    assert "proposed_no_info" in ablations and "proposed_seed1" not in ablations

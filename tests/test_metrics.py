@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from models.calibration import calibration_error
-from agents.evaluation.metrics import EpisodeLog, accuracy_by_observations, steps_to_threshold, summarize, wilson_interval
+from agents.evaluation.metrics import (EpisodeLog, accuracy_by_observations, seed_families, seed_spread, steps_to_threshold,
+                                      summarize, wilson_interval)
 
 
 def log(label, predictions, confidence=0.9, path=0.0, decisions=(0.01,)):
@@ -77,3 +78,32 @@ def test_summarize():
     lo, hi = m["final_accuracy_ci95"]
     assert lo < 0.75 < hi
     assert 0.0 <= m["ece_final_belief"] <= 1.0
+
+
+def _trained(seed, **changes):
+    return {"training": {"agent": "proposed", "info_reward": True, "seed": seed, **changes}, "policy_dir": "x"}
+
+
+def test_seed_families_group_by_training_settings_apart_from_the_seed():
+    agents = {"proposed_seed2": _trained(2), "proposed": _trained(0), "sweep": {"training": None, "policy_dir": None},
+              "proposed_seed1": _trained(1), "no_info": _trained(0, info_reward=False), "no_info_s1": _trained(1, info_reward=False)}
+    assert seed_families(agents) == {"proposed_seed2": ["proposed", "proposed_seed1", "proposed_seed2"],
+                                     "no_info": ["no_info", "no_info_s1"]}
+
+
+def test_seed_spread_mean_and_sample_std_by_hand():
+    agents = {"proposed": _trained(0), "proposed_seed1": _trained(1), "lonely": _trained(0, info_reward=False)}
+    metrics = {"proposed": (0.90, 1.5), "proposed_seed1": (0.96, 2.5), "lonely": (0.5, 1.0)}
+    report = {"protocol": {"agents": agents},
+              "conditions": {"clean": {"agents": {n: {"final_accuracy": a, "mean_observations": m}
+                                                  for n, (a, m) in metrics.items()}}},
+              "frontier": {"clean": {"proposed": {"accuracy_minus_curve": 0.01},
+                                     "proposed_seed1": {"accuracy_minus_curve": -0.03}}}}
+    spread = seed_spread(report)["clean"]
+    assert list(spread) == ["proposed"]  # a family of one has no spread
+    s = spread["proposed"]
+    assert s["members"] == ["proposed", "proposed_seed1"]
+    assert s["final_accuracy"]["mean"] == pytest.approx(0.93)
+    assert s["final_accuracy"]["std"] == pytest.approx(0.06 / np.sqrt(2))  # |a - b| / sqrt(2) for two values
+    assert s["mean_observations"]["values"] == [1.5, 2.5]
+    assert s["accuracy_minus_curve"]["mean"] == pytest.approx(-0.01)

@@ -77,6 +77,16 @@ def number(kind: type = float, low: float | None = None, high: float | None = No
     return parse
 
 
+def comma_list(cast):
+    """argparse type: ``"a,b"`` -> (cast(a), cast(b)); empty items are skipped."""
+    def parse(text: str) -> tuple:
+        try:
+            return tuple(cast(item) for item in text.split(",") if item)
+        except (ValueError, argparse.ArgumentTypeError) as error:
+            raise argparse.ArgumentTypeError(f"{text!r}: {error}") from error
+    return parse
+
+
 SEED = number(int, 0)
 COUNT = number(int, 1)
 """A positive integer."""

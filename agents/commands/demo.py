@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from agents.commands.common import SEED, add_data_dir
+from agents.commands.common import SEED, add_data_dir, add_executor, make_executor
 from agents.evaluation.config import EvaluateConfig
 from agents.training.config import TrainConfig
 from models.cnn_train_config import CNNTrainConfig
@@ -34,6 +35,9 @@ class Preset:
     """Env steps per PPO policy."""
     episodes: int
     """Test episodes per condition."""
+    policy_seeds: int = 1
+    """Training seeds per PPO policy (seed, seed + 1, ...): every seed is evaluated, and the report
+    gives the mean and spread across seeds; the first keeps the policy's plain name."""
     pomcp_budgets: tuple[str, ...] = ("50", "200", "800")
     """POMCP rows: simulations per decision (or "NNms")."""
     stop_confidences: tuple[float, ...] = (0.7, 0.8, 0.9, 0.95, 0.99, 0.999)
@@ -44,7 +48,7 @@ class Preset:
 PRESETS = {
     # 200k env steps: ~60 s per policy on a free core (TrainConfig defaults, log-belief features)
     "quick": Preset(cnn_max_epochs=40, ppo_timesteps=200_000, episodes=2000),
-    "paper": Preset(cnn_max_epochs=60, ppo_timesteps=1_000_000, episodes=5000),
+    "paper": Preset(cnn_max_epochs=60, ppo_timesteps=1_000_000, episodes=5000, policy_seeds=3),
 }
 
 # name -> (agent, orientation features, information reward)
@@ -63,6 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", type=Path, default=None, help="run folder (None: runs/demo, or runs/PRESET)")
     parser.add_argument("--seed", type=SEED, default=0, help="seeds the CNN, the policies and the episodes")
     add_data_dir(parser)
+    add_executor(parser)
     parser.set_defaults(func=run)
 
 
@@ -84,7 +89,7 @@ def _stage(title: str) -> float:
 def run(args: argparse.Namespace) -> int:
     from agents.evaluation.evaluate import evaluate
     from agents.training.fusion import load_or_fit_fusion
-    from agents.training.ppo import train_policy
+    from agents.training.ppo import changed_settings, train_policies
     from models.look_table import confidence_summary
     from models.look_table_builder import load_or_build_look_table
     from models.train_cnn import train_cnn
@@ -119,24 +124,34 @@ def run(args: argparse.Namespace) -> int:
           + ", ".join(f"{a:.2f}" for a in fusion.exponents) + "; held-out NLL "
           + ", ".join(f"{k} {v['heldout_nll_mean']:.4f}" for k, v in record["candidates"].items()))
 
-    t = _stage(f"3/4 PPO policies ({preset.ppo_timesteps} env steps each)")
-    policy_dirs = []
-    for name, (agent, orientation, info) in POLICIES.items():
-        policy_dir = out / "ppo" / name
-        train_policy(TrainConfig(
-            agent=agent, out_dir=policy_dir, cnn_dir=cnn_dir, data_dir=data_dir, timesteps=preset.ppo_timesteps,
-            seed=args.seed, perturbed_probability=TRAINING_CONDITION.perturbed_probability,
-            arc_probability=TRAINING_CONDITION.arc_probability, orientation_features=orientation,
-            info_reward=info), table=table, fusion=fusion)
-        policy_dirs.append((name, policy_dir))
-        print(f"{name}: {policy_dir}")
-    print(f"[{time.perf_counter() - t:.0f} s]")
+    t = _stage(f"3/4 PPO policies ({preset.ppo_timesteps} env steps each, {preset.policy_seeds} seed(s))")
+    jobs = {}
+    for k in range(preset.policy_seeds):
+        for base, (agent, orientation, info) in POLICIES.items():
+            name = base if k == 0 else f"{base}_seed{args.seed + k}"
+            jobs[name] = TrainConfig(
+                agent=agent, out_dir=out / "ppo" / name, cnn_dir=cnn_dir, data_dir=data_dir,
+                timesteps=preset.ppo_timesteps, seed=args.seed + k,
+                perturbed_probability=TRAINING_CONDITION.perturbed_probability,
+                arc_probability=TRAINING_CONDITION.arc_probability, orientation_features=orientation, info_reward=info)
+    for name, config in jobs.items():
+        changed = changed_settings(config)
+        if changed:  # the demo owns its folders: a policy from other settings is retrained, not resumed
+            print(f"{name}: settings changed since {config.out_dir} was trained ({', '.join(changed)}); retraining")
+            shutil.rmtree(config.out_dir)
+    with make_executor(args) as executor:
+        policy_dirs = list(zip(jobs, train_policies(list(jobs.values()), table=table, executor=executor,
+                                                             fusion=fusion)))
+        for name, policy_dir in policy_dirs:
+            print(f"{name}: {policy_dir}")
+        print(f"[{time.perf_counter() - t:.0f} s]")
 
-    t = _stage(f"4/4 evaluation ({preset.episodes} test episodes per condition, every agent on the same ones)")
-    evaluate(EvaluateConfig(out_dir=out, episodes=preset.episodes, seed=args.seed, cnn_dir=cnn_dir,
-                            data_dir=data_dir, policy_dirs=tuple(policy_dirs), pomcp_budgets=preset.pomcp_budgets,
-                            stop_confidences=preset.stop_confidences),
-             table=table, fusion=fusion)
+        t = _stage(f"4/4 evaluation ({preset.episodes} test episodes per condition, every agent on the same ones)")
+        evaluate(EvaluateConfig(out_dir=out, episodes=preset.episodes, seed=args.seed, cnn_dir=cnn_dir,
+                                data_dir=data_dir, policy_dirs=tuple(policy_dirs), pomcp_budgets=preset.pomcp_budgets,
+                                stop_confidences=preset.stop_confidences),
+                 table=table, fusion=fusion, executor=executor)
+
     print(f"[{time.perf_counter() - t:.0f} s]\n")
     print((out / "report.md").read_text())
     print(f"outputs in {out}: report.json, report.md, accuracy_vs_looks.png, accuracy_vs_looks_pareto.png, "

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from agents.commands.common import (COUNT, SEED, add_cnn_dir, add_data_dir, add_executor, add_source, make_executor,
-                                    number, source_table)
+from agents.commands.common import (COUNT, SEED, add_cnn_dir, add_data_dir, add_executor, add_source, comma_list,
+                                    make_executor, number, source_table)
 from agents.evaluation.config import EvaluateConfig
 from models.protocol import CONDITIONS
 
@@ -18,16 +18,6 @@ def _policy(value: str) -> tuple[str, Path]:
     if not sep or not name or not folder:
         raise argparse.ArgumentTypeError(f"expected NAME=DIR, got {value!r}")
     return name, Path(folder)
-
-
-def _comma_list(cast):
-    """argparse type: ``"a,b"`` -> (cast(a), cast(b)); empty items are skipped."""
-    def parse(text: str) -> tuple:
-        try:
-            return tuple(cast(item) for item in text.split(",") if item)
-        except (ValueError, argparse.ArgumentTypeError) as error:
-            raise argparse.ArgumentTypeError(f"{text!r}: {error}") from error
-    return parse
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -52,10 +42,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--conditions", default=",".join(d.conditions), help=f"subset of {','.join(CONDITIONS)}")
     parser.add_argument("--stop-confidence", type=STOP_CONFIDENCE, default=d.stop_confidence,
                         help="confidence stop of random, sweep and greedy_eig")
-    parser.add_argument("--stop-confidences", type=_comma_list(STOP_CONFIDENCE), default=(),
+    parser.add_argument("--stop-confidences", type=comma_list(STOP_CONFIDENCE), default=(),
                         help="comma-separated extra confidence stops (e.g. 0.9,0.99,0.999): one row NAME@C each "
                              "for greedy_eig, random and sweep, and accuracy_vs_looks_pareto.png")
-    parser.add_argument("--pomcp-budgets", type=_comma_list(str), default=(),
+    parser.add_argument("--pomcp-budgets", type=comma_list(str), default=(),
                         help="comma-separated POMCP budgets per decision, N simulations or Tms (e.g. 50,200,800): "
                              "one agent row pomcp@BUDGET each, and pomcp_budget.png")
     parser.add_argument("--live-timing-episodes", type=number(int, 0), default=d.live_timing_episodes,

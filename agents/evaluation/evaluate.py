@@ -34,7 +34,7 @@ from agents.env import ActiveFLSEnv, EpisodeSpec
 from agents.episode import EpisodeRecord, play_episode
 from agents.evaluation.config import EvaluateConfig
 from agents.evaluation.metrics import (EpisodeLog, frontier_statement, paired_difference, reliability_by_observations,
-                                      summarize)
+                                      seed_spread, summarize)
 from agents.evaluation.plots import (plot_accuracy_curves, plot_accuracy_vs_looks, plot_budget_curve, plot_reliability,
                                      plot_timing, plot_trajectories)
 from agents.evaluation.report import render_markdown
@@ -329,5 +329,6 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None, perception:
         report["conditions"][condition] = {"agents": results, **block}
         if frontier is not None:
             report["frontier"][condition] = frontier
+    report["seed_spread"] = seed_spread(report)
     _write_outputs(config, report, table, trajectory)
     return report

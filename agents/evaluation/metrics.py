@@ -268,3 +268,37 @@ def summarize(logs: Sequence[EpisodeLog], step_ms: Sequence[float], episode_ms: 
         "ece_final_belief": calibration_error([log.final_confidence for log in logs],
                                                        [log.correct for log in logs]),
     }
+
+
+def seed_families(agents: dict[str, dict]) -> dict[str, list[str]]:
+    """Trained policies grouped by their training settings apart from the seed (a report's
+    ``protocol.agents``): first member's name -> member names in seed order. A policy without
+    seed siblings is a family of one."""
+    families: dict[str, list[tuple[int, str]]] = {}
+    keys: dict[str, str] = {}
+    for name, spec in agents.items():
+        training = spec.get("training")
+        if not training:
+            continue
+        key = repr(sorted((k, repr(v)) for k, v in training.items() if k != "seed"))
+        keys.setdefault(key, name)
+        families.setdefault(keys[key], []).append((training.get("seed", 0), name))
+    return {keys_name: [n for _, n in sorted(members)] for keys_name, members in families.items()}
+
+
+def seed_spread(report: dict) -> dict:
+    """Per condition and family of two or more seeds: each member's final accuracy, mean looks and
+    frontier D, and their mean and sample standard deviation across seeds."""
+    families = {k: v for k, v in seed_families(report["protocol"]["agents"]).items() if len(v) > 1}
+    spread: dict = {}
+    for condition, block in report["conditions"].items():
+        frontier = (report.get("frontier") or {}).get(condition, {})
+        for family, members in families.items():
+            values = {"final_accuracy": [block["agents"][m]["final_accuracy"] for m in members],
+                      "mean_observations": [block["agents"][m]["mean_observations"] for m in members]}
+            if all(m in frontier for m in members):
+                values["accuracy_minus_curve"] = [frontier[m]["accuracy_minus_curve"] for m in members]
+            spread.setdefault(condition, {})[family] = {"members": members, **{
+                metric: {"values": v, "mean": float(np.mean(v)), "std": float(np.std(v, ddof=1))}
+                for metric, v in values.items()}}
+    return spread

@@ -3,6 +3,7 @@ looks, ablations), rendered from ``report.json``'s dictionary."""
 
 from __future__ import annotations
 
+from agents.evaluation.metrics import seed_families
 from models.protocol import NUM_VIEWPOINTS
 
 DEFAULT_AGENTS = ("proposed", "model_free", "greedy_eig", "random", "sweep", "all_views")
@@ -14,10 +15,34 @@ def _fmt(value: float | None, digits: int = 3) -> str:
 
 
 def _ablations(report: dict) -> list[str]:
-    """PPO belief-state agents whose observation or reward differs from ``proposed``'s."""
+    """PPO belief-state agents whose observation or reward differs from ``proposed``'s (the first
+    seed of each; the others are in the seed table)."""
     agents = report["protocol"]["agents"]
-    return [name for name, spec in agents.items()
-            if name not in DEFAULT_AGENTS and spec["policy_dir"] is not None]
+    return [name for name in seed_families(agents)
+            if name not in DEFAULT_AGENTS and agents[name]["policy_dir"] is not None]
+
+
+def _seed_lines(report: dict) -> list[str]:
+    spread = report.get("seed_spread") or {}
+    if not spread:
+        return []
+    lines = ["", "## Across training seeds", "",
+             "Each PPO policy trained once per seed, every seed evaluated on the same episodes; mean and "
+             "sample standard deviation across seeds, then each seed's value.", "",
+             "| condition | policy (seeds) | final accuracy | mean looks | D (accuracy minus the curve) |",
+             "| --- | --- | --- | --- | --- |"]
+
+    def cell(entry: dict | None, digits: int, sign: str = "") -> str:
+        if entry is None:
+            return "-"
+        values = ", ".join(f"{v:{sign}.{digits}f}" for v in entry["values"])
+        return f"{entry['mean']:{sign}.{digits}f} +- {entry['std']:.{digits}f} ({values})"
+
+    for condition, families in spread.items():
+        for family, s in families.items():
+            lines.append(f"| {condition} | {family} ({len(s['members'])}) | {cell(s['final_accuracy'], 3)} | "
+                         f"{cell(s['mean_observations'], 2)} | {cell(s.get('accuracy_minus_curve'), 3, '+')} |")
+    return lines
 
 
 def _frontier_lines(report: dict) -> list[str]:
@@ -119,6 +144,7 @@ def render_markdown(report: dict) -> str:
                 lines.append(f"| {condition} | {name} | " + " | ".join(f"{a:.3f}" for a in m["ece_by_observations"]) + " |")
     lines += _frontier_lines(report)
     lines += _paired_lines(report)
+    lines += _seed_lines(report)
     lines += _fusion_lines(protocol)
     ablations = _ablations(report)
     lines += ["", "## Ablations", ""]

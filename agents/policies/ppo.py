@@ -19,6 +19,7 @@ the two most likely classes; :class:`NumpyActor` applies the same transform.
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -132,7 +133,8 @@ class PPOAgent:
         training = {"agent": config.agent, "orientation_features": config.orientation_features,
                     "info_reward": config.effective_reward.info > 0,
                     "perturbed_probability": config.perturbed_probability, "timesteps": config.timesteps,
-                    "log_belief_features": config.log_belief_features}
+                    "log_belief_features": config.log_belief_features, "arc_probability": config.arc_probability,
+                    "reward": asdict(config.effective_reward), "seed": config.seed}
         return cls(MaskablePPO.load(model_path, device="cpu"), config.env_options, config.agent, training)
 
     def reset(self, rng: np.random.Generator) -> None:

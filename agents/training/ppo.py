@@ -131,14 +131,20 @@ RESUME_FREE_FIELDS = ("timesteps", "checkpoint_every", "bench_steps", "out_dir",
 """Fields that may change between a run and its resumption; any other change is refused."""
 
 
-def _check_resumable(config: TrainConfig, summary_path: Path) -> None:
-    """Refuse to continue a policy folder whose recorded settings differ (written before the
-    first step, so an interrupted run is checked too)."""
+def changed_settings(config: TrainConfig) -> list[str]:
+    """Settings of ``config`` that differ from those recorded in its policy folder (written before
+    the first step, so an interrupted run has them too); empty when there is nothing to compare."""
+    summary_path = Path(config.out_dir) / POLICY_CONFIG_NAME
     if not summary_path.is_file():
-        return
+        return []
     before = json.loads(summary_path.read_text())["config"]
     now = config.to_json()
-    changed = sorted(k for k in now if k not in RESUME_FREE_FIELDS and before.get(k) != now[k])
+    return sorted(k for k in now if k not in RESUME_FREE_FIELDS and before.get(k) != now[k])
+
+
+def _check_resumable(config: TrainConfig) -> None:
+    """Refuse to continue a policy folder whose recorded settings differ."""
+    changed = changed_settings(config)
     if changed:
         raise ValueError(f"{config.out_dir} holds a policy trained with other settings ({', '.join(changed)}); "
                          "resume with the same settings or choose a new --out")
@@ -184,7 +190,7 @@ def train_policy(config: TrainConfig, table: LookTable | None = None, fusion: Fu
     set_torch_threads(1)
     out_dir = ensure_writable_dir(config.out_dir, "the policy")
     summary_path = out_dir / POLICY_CONFIG_NAME
-    _check_resumable(config, summary_path)
+    _check_resumable(config)
     fusion_cache = None
     if table is None:
         from models.look_table_builder import load_or_build_look_table
@@ -237,22 +243,24 @@ def train_policy(config: TrainConfig, table: LookTable | None = None, fusion: Fu
 
 
 
-def _train_task(table: LookTable, config: TrainConfig) -> str:
-    """The task of one seed (executor seam): train or resume ``config``; its policy folder."""
-    return str(train_policy(config, table=table, progress=False))
+def _train_task(shared: tuple[LookTable, FusionModel | None], config: TrainConfig) -> str:
+    """The task of one policy (executor seam): train or resume ``config``; its policy folder."""
+    table, fusion = shared
+    return str(train_policy(config, table=table, fusion=fusion, progress=False))
 
 
 def train_policies(configs: list[TrainConfig], table: LookTable | None = None,
-                   executor: Executor | None = None) -> list[Path]:
+                   executor: Executor | None = None, fusion: FusionModel | None = None) -> list[Path]:
     """Train (or resume) several policies, one task each (e.g. one per seed), on ``executor``
-    (default: this process, one after another); the look table is loaded once here and goes
-    through Ray's object store once. Each config carries its own seed and folder."""
+    (default: this process, one after another); the look table (and ``fusion``, the env's fusion
+    model; None: each task fits the table's) is loaded once here and goes through Ray's object
+    store once. Each config carries its own seed and folder."""
     if not configs:
         return []
     if table is None:
         from models.look_table_builder import load_or_build_look_table
 
         table = load_or_build_look_table(configs[0].cnn_dir, data_dir=configs[0].data_dir, progress=True)
-    done = (executor or LocalExecutor()).map(_train_task, list(configs), shared=table, desc="PPO policies",
+    done = (executor or LocalExecutor()).map(_train_task, list(configs), shared=(table, fusion), desc="PPO policies",
                                              unit="policy")
     return [Path(folder) for folder in done]
