@@ -34,15 +34,20 @@ REWARD_PARTS = ("reward_class", "reward_move", "reward_look", "reward_info", "re
 
 @dataclass(frozen=True)
 class RewardWeights:
-    """Weights of the reward terms (units in the env docstring)."""
+    """Weights of the reward terms (units in the env docstring).
+
+    ``wrong`` and ``look`` were chosen on training-sector episodes by ``active-fls choose-reward``
+    (agents/training/reward_search.py; grid look 0.003-0.1 x wrong -1, -3, three seeds each): the
+    eligible candidate with the largest frontier D, +0.032 against +0.021 for the earlier -1 and 0.01.
+    """
 
     correct: float = 1.0
     """R_class when the declared class is right."""
-    wrong: float = -1.0
+    wrong: float = -3.0
     """R_class when the declared class is wrong."""
     move_per_m: float = 0.004
     """lambda_1: cost per metre of arc travelled on the viewpoint circle."""
-    look: float = 0.01
+    look: float = 0.05
     """lambda_2: cost of taking one more look."""
     info: float = 0.1
     """w: reward per nat of realised belief-entropy reduction."""

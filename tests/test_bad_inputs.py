@@ -112,6 +112,10 @@ CASES = [
     ("experiment-seeds-0", "experiment sim2real --out {root}/e --seeds 0", 2, "--seeds"),
     ("experiment-calibration-not-json", "experiment sim2real --out {root}/e --calibration {a_file}", 2, "a-file"),
     ("demo-seed-negative", "demo --seed -1", 2, "--seed"),
+    ("choose-reward-negative-penalty", "choose-reward --out {root}/r --wrong-penalties -1", 2, "--wrong-penalties"),
+    ("choose-reward-look-cost-nan", "choose-reward --out {root}/r --look-costs 0.01,nan", 2, "--look-costs"),
+    ("choose-reward-unknown-condition", "choose-reward --out {root}/r --conditions clean,foggy", 2, "foggy"),
+    ("choose-reward-no-cnn", "choose-reward --out {root}/r --cnn {root}/nowhere --data-dir {dataset}", 2, "nowhere"),
     ("bench-perception-repeats-0", "bench perception --repeats 0", 2, "--repeats"),
 ]
 

@@ -15,13 +15,20 @@ from models.splits import TEST
 from tests.fixtures import synthetic_look_table
 
 
-def test_choose_takes_the_largest_mean_d_and_the_first_on_ties():
-    # a: mean (0.05 - 0.07) / 2 = -0.01; b: 0.0; c: 0.0 (tie with b, listed later)
+def test_choose_takes_the_largest_mean_d_among_accurate_enough_candidates():
+    # a: mean (0.05 - 0.07) / 2 = -0.01; b: 0.0; c: 0.0 (tie with b, listed later); d: +0.04 but
+    # 0.006 below all_views in one condition, over the 0.005 margin
     scores = {"a": {"clean": 0.05, "perturbed": -0.07}, "b": {"clean": 0.01, "perturbed": -0.01},
-              "c": {"clean": 0.0, "perturbed": 0.0}}
-    assert choose(scores) == "b"
+              "c": {"clean": 0.0, "perturbed": 0.0}, "d": {"clean": 0.04, "perturbed": 0.04}}
+    shortfall = {"a": {"clean": 0.0, "perturbed": 0.0}, "b": {"clean": 0.005, "perturbed": 0.0},
+                 "c": {"clean": 0.0, "perturbed": 0.0}, "d": {"clean": 0.0, "perturbed": 0.006}}
+    assert choose(scores, shortfall, margin=0.005) == "b"
+    assert choose(scores, shortfall, margin=0.01) == "d"
+    # none eligible: the smallest worst shortfall
+    assert choose(scores, {n: {"clean": 0.1, "perturbed": 0.1 + i / 100} for i, n in enumerate(scores)},
+                  margin=0.005) == "a"
     with pytest.raises(ValueError, match="no candidate"):
-        choose({})
+        choose({}, {})
 
 
 def test_reward_grid_keeps_the_other_weights():
@@ -66,7 +73,9 @@ def test_search_trains_each_candidate_scores_it_on_training_sectors_only(tmp_pat
         for condition, row in result["candidates"][name]["conditions"].items():
             assert row["accuracy_minus_curve"] == [report["frontier"][condition][name]["accuracy_minus_curve"]]
     means = result["mean_accuracy_minus_curve"]
-    assert means[result["chosen"]] == max(means.values())
+    if result["eligible"]:
+        assert result["chosen"] in result["eligible"]
+        assert means[result["chosen"]] == max(means[n] for n in result["eligible"])
     # the choice never reads a test-sector look: noise there changes nothing
     scrambled = search_rewards(tmp_path / "b", _tiny_template(tmp_path), candidates, seeds=(0,), episodes=40,
                                conditions=("clean", "occluded_arc"),

@@ -20,8 +20,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_data_dir(parser)
     parser.add_argument("--look-costs", type=comma_list(number(float, 0.0)), default=LOOK_COSTS,
                         help="comma-separated lambda_2 values (cost of one more look)")
-    parser.add_argument("--wrong-rewards", type=comma_list(number(float, high=0.0)), default=WRONG_REWARDS,
-                        help="comma-separated rewards of a wrong declaration")
+    parser.add_argument("--wrong-penalties", type=comma_list(number(float, 0.0)),
+                        default=tuple(-r for r in WRONG_REWARDS),
+                        help="comma-separated penalties of a wrong declaration (its reward is minus the penalty)")
     parser.add_argument("--timesteps", type=COUNT, default=200_000, help="PPO env steps per candidate")
     parser.add_argument("--episodes", type=COUNT, default=1000, help="training-sector episodes per condition")
     parser.add_argument("--conditions", type=comma_list(str), default=tuple(CONDITIONS),
@@ -35,12 +36,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from agents.training.reward_search import reward_grid, search_rewards, training_template
 
-    if not args.look_costs or not args.wrong_rewards:
-        raise ValueError("--look-costs and --wrong-rewards need at least one value each")
+    if not args.look_costs or not args.wrong_penalties:
+        raise ValueError("--look-costs and --wrong-penalties need at least one value each")
     unknown = set(args.conditions) - set(CONDITIONS)
     if unknown or not args.conditions:
         raise ValueError(f"--conditions: unknown {sorted(unknown)}; choose from {','.join(CONDITIONS)}")
-    candidates = reward_grid(args.look_costs, args.wrong_rewards)
+    candidates = reward_grid(args.look_costs, tuple(-p for p in args.wrong_penalties))
     with make_executor(args) as executor:
         result = search_rewards(args.out, training_template(args.cnn, args.data_dir, args.timesteps),
                                 candidates, seeds=args.seeds, episodes=args.episodes, conditions=tuple(args.conditions),

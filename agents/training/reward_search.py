@@ -3,11 +3,16 @@
 `search_rewards` trains the ``proposed`` policy once per candidate `RewardWeights` (same seed,
 budget and training mix as the demo), plays every candidate and the confidence-stop baselines on
 the same training-sector episodes (``evaluate --partition train``: out-of-fold posteriors, the
-beliefs PPO trained on), and chooses the candidate with the largest **mean over conditions of D**,
-its accuracy minus the baselines' accuracy-vs-looks curve at its own mean looks (the report's
-frontier statement). D rewards an agent for being more accurate than a stop rule that looks as
-often, which is what a viewpoint policy is for; raw accuracy would simply pick the candidate that
-looks most. Test sectors are never read.
+beliefs PPO trained on), and chooses, among the candidates whose accuracy in every condition is
+within `ACCURACY_MARGIN` of ``all_views`` (the accuracy the looks can give at all), the one with
+the largest **mean over conditions of D**, its accuracy minus the baselines' accuracy-vs-looks
+curve at its own mean looks (the report's frontier statement). D rewards an agent for being more
+accurate than a stop rule that looks as often, which is what a viewpoint policy is for; but D
+alone grows with the look cost, because the curve is steepest at few looks, and would pick a
+policy that stops early and is less accurate (the first search: 0.956 clean at the largest cost
+against 0.968 for ``all_views``). The margin fixes the operating point near the ceiling, where the
+issue's targets lie; raw accuracy alone would pick the candidate that looks most. Test sectors are
+never read.
 
 Outputs under ``out``: ``candidates/NAME/`` (one policy each; a rerun resumes them), ``validation/``
 (the training-partition report) and ``reward_search.json`` (every candidate's D, accuracy and looks
@@ -35,6 +40,9 @@ LOOK_COSTS = (0.003, 0.01, 0.03, 0.05, 0.1)
 """lambda_2 values searched (cost of one more look)."""
 WRONG_REWARDS = (-1.0, -3.0)
 """R_class of a wrong declaration searched (a larger penalty asks for more certainty)."""
+ACCURACY_MARGIN = 0.005
+"""A candidate is eligible when its accuracy (mean over seeds) is at least ``all_views``' minus
+this, in every condition."""
 SEEDS = (0, 1, 2)
 """Training seeds per candidate (in the first search one candidate's D differed by up to 0.016 between seeds)."""
 STOP_CONFIDENCES = (0.7, 0.8, 0.9, 0.95, 0.99, 0.995, 0.999)
@@ -54,12 +62,18 @@ def reward_grid(look_costs=LOOK_COSTS, wrong_rewards=WRONG_REWARDS,
                  for look, wrong in itertools.product(look_costs, wrong_rewards))
 
 
-def choose(scores: dict[str, dict[str, float]]) -> str:
-    """The candidate with the largest mean D over its conditions (ties: the first listed); ``scores``
-    maps candidate -> condition -> D (already averaged over seeds)."""
+def choose(scores: dict[str, dict[str, float]], shortfall: dict[str, dict[str, float]],
+           margin: float = ACCURACY_MARGIN) -> str:
+    """The eligible candidate with the largest mean D over its conditions (ties: the first listed).
+    ``scores`` maps candidate -> condition -> D and ``shortfall`` candidate -> condition -> accuracy
+    below ``all_views`` (both already averaged over seeds); a candidate is eligible when no
+    shortfall exceeds ``margin``. With none eligible: the one whose worst shortfall is smallest."""
     if not scores:
         raise ValueError("no candidate was scored")
-    return max(scores, key=lambda name: sum(scores[name].values()) / len(scores[name]))
+    eligible = [name for name in scores if max(shortfall[name].values()) <= margin]
+    if not eligible:
+        return min(scores, key=lambda name: max(shortfall[name].values()))
+    return max(eligible, key=lambda name: sum(scores[name].values()) / len(scores[name]))
 
 
 def training_template(cnn_dir: Path, data_dir: Path | None = None, timesteps: int = 200_000) -> TrainConfig:
@@ -128,10 +142,16 @@ def search_rewards(out: Path, template: TrainConfig, candidates: tuple[RewardWei
             for condition in conditions}} for name, weights in zip(names, candidates)}
         scores = {name: {c: float(np.mean(v["accuracy_minus_curve"])) for c, v in row["conditions"].items()}
                   for name, row in rows.items()}
-        chosen = choose(scores)
+        ceiling = {c: report["conditions"][c]["agents"]["all_views"]["final_accuracy"] for c in conditions}
+        shortfall = {name: {c: ceiling[c] - float(np.mean(v["final_accuracy"])) for c, v in row["conditions"].items()}
+                     for name, row in rows.items()}
+        chosen = choose(scores, shortfall)
         result = {
-            "rule": "largest mean over conditions and seeds of D (accuracy minus the baselines' curve at the "
-                    "candidate's mean looks) on training-sector episodes with out-of-fold posteriors",
+            "rule": f"among candidates whose accuracy is at most {ACCURACY_MARGIN} below all_views' in every "
+                    "condition, the largest mean over conditions and seeds of D (accuracy minus the baselines' "
+                    "curve at the candidate's mean looks), on training-sector episodes with out-of-fold posteriors",
+            "all_views_accuracy": ceiling, "accuracy_margin": ACCURACY_MARGIN,
+            "eligible": [n for n in rows if max(shortfall[n].values()) <= ACCURACY_MARGIN],
             "partition": "train", "episodes_per_condition": episodes, "timesteps": template.timesteps,
             "seeds": list(seeds), "cnn_dir": str(template.cnn_dir), "table_key": table.key,
             "candidates": rows, "mean_accuracy_minus_curve": {n: float(np.mean(list(s.values()))) for n, s in scores.items()},
