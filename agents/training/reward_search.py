@@ -9,8 +9,7 @@ the largest **mean over conditions of D**, its accuracy minus the baselines' acc
 curve at its own mean looks (the report's frontier statement). D rewards an agent for being more
 accurate than a stop rule that looks as often, which is what a viewpoint policy is for; but D
 alone grows with the look cost, because the curve is steepest at few looks, and would pick a
-policy that stops early and is less accurate (the first search: 0.956 clean at the largest cost
-against 0.968 for ``all_views``). The margin fixes the operating point near the ceiling, where the
+policy that stops early, well below the accuracy the looks allow. The margin fixes the operating point near the ceiling, where the
 issue's targets lie; raw accuracy alone would pick the candidate that looks most. Test sectors are
 never read.
 
@@ -44,7 +43,7 @@ ACCURACY_MARGIN = 0.005
 """A candidate is eligible when its accuracy (mean over seeds) is at least ``all_views``' minus
 this, in every condition."""
 SEEDS = (0, 1, 2)
-"""Training seeds per candidate (in the first search one candidate's D differed by up to 0.016 between seeds)."""
+"""Training seeds per candidate: one PPO seed's D can differ from another's by a point or more."""
 STOP_CONFIDENCES = (0.7, 0.8, 0.9, 0.95, 0.99, 0.995, 0.999)
 """Confidence stops of the baselines whose curve D is measured against (the demo's and 0.995)."""
 BASELINES = ("greedy_eig", "random", "sweep", "all_views")
