@@ -149,7 +149,7 @@ class Sim2RealExperiment:
         self.progress = progress
         self._real: FrameSet | None = None
         self._synthetic: dict[str, FrameSet] = {}  # by synthetic config hash
-        self._test_views: list[np.ndarray] | None = None
+        self._views: dict[int, list[np.ndarray]] = {}  # preprocessed real frames by partition
         self._class_names: tuple[str, ...] = ()
 
     # ----- data ------------------------------------------------------------------------------
@@ -159,6 +159,12 @@ class Sim2RealExperiment:
 
     def _open(self, root: Path) -> TurntableDataset:
         return TurntableDataset.open(root, Task(self.config.cnn.grouping, self.config.cnn.crop))
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        """The real dataset's classes (label order)."""
+        self.real()
+        return self._class_names
 
     def real(self) -> FrameSet:
         if self._real is None:
@@ -181,12 +187,13 @@ class Sim2RealExperiment:
     def arm_synthetic(self, arm: SimArm) -> SyntheticConfig:
         return self.config.synthetic if arm.calibrated else self.config.uncalibrated_synthetic
 
-    def test_accuracy(self, model) -> float:
+    def accuracy(self, model, partition: int = TEST) -> float:
+        """Single-look accuracy of `model` on the real frames of `partition` (models.splits)."""
         frames = self.real()
-        test = np.flatnonzero(frames.partition == TEST)
-        if self._test_views is None:
-            self._test_views = [preprocess(frames.images[i]) for i in test]
-        return float((predict_logits(model, self._test_views).argmax(1) == frames.labels[test]).mean())
+        index = np.flatnonzero(frames.partition == partition)
+        if partition not in self._views:
+            self._views[partition] = [preprocess(frames.images[i]) for i in index]
+        return float((predict_logits(model, self._views[partition]).argmax(1) == frames.labels[index]).mean())
 
     # ----- fits ---------------------------------------------------------------------------------
 
@@ -205,10 +212,14 @@ class Sim2RealExperiment:
         return result.model, record
 
     def sim_model(self, name: str, seed: int):
-        """The CNN of sim arm `name` and seed (fitted once, then loaded from DIR/models) and its fit record."""
+        """The CNN of sim arm `name` and seed and its fit record (:meth:`fit_sim`)."""
         arm = SIM_ARMS[name]
-        synthetic = self.arm_synthetic(arm)
-        path = self.out_dir / "models" / f"sim-{synthetic.config_hash}-{arm.stopping}-seed{seed}.pt"
+        return self.fit_sim(self.arm_synthetic(arm), arm.stopping, seed, desc=f"{name} seed {seed}")
+
+    def fit_sim(self, synthetic: SyntheticConfig, stopping: str, seed: int, desc: str):
+        """A CNN fitted on synthetic set `synthetic`, early-stopped on `stopping`, and its fit record:
+        fitted once, then loaded from DIR/models (keyed by the set's hash, the stopping and the seed)."""
+        path = self.out_dir / "models" / f"sim-{synthetic.config_hash}-{stopping}-seed{seed}.pt"
         record_path = path.with_suffix(".json")
         cfg = self.config
         if path.is_file() and record_path.is_file():
@@ -216,11 +227,11 @@ class Sim2RealExperiment:
             if tag == cfg.fits_hash:
                 return model, json.loads(record_path.read_text())
         sim = self.synthetic(synthetic)
-        stop = self.real() if arm.stopping == REAL_VALIDATION else self.synthetic(cfg.heldout_synthetic)
-        val_idx = (validation_indices(stop) if arm.stopping == REAL_VALIDATION
+        stop = self.real() if stopping == REAL_VALIDATION else self.synthetic(cfg.heldout_synthetic)
+        val_idx = (validation_indices(stop) if stopping == REAL_VALIDATION
                    else every_nth_of_each_sequence(stop, cfg.synthetic_validation_every))
         model, record = self._fit(stacked(sim, stop), np.arange(len(sim.labels)), len(sim.labels) + val_idx,
-                                  seed=1000 + seed, desc=f"{name} seed {seed}")
+                                  seed=1000 + seed, desc=desc)
         save_weights(path, model, cfg.fits_hash)
         write_atomic(record_path, json.dumps(record, indent=2).encode())
         return model, record
@@ -244,7 +255,7 @@ class Sim2RealExperiment:
             model, record = self._fit(real, index, validation_indices(real), seed=seed,
                                       desc=f"{arm} k={k} seed {seed}", init_state_dict=init)
         result = {"arm": arm, "k": k, "seed": seed, "train_images": images, "stopped_on": stopped_on,
-                  **record, "test_accuracy": self.test_accuracy(model),
+                  **record, "test_accuracy": self.accuracy(model),
                   "seconds": round(time.perf_counter() - started, 1), "fits_hash": self.config.fits_hash}
         write_atomic(path, json.dumps(result, indent=2).encode())
         return result

@@ -6,11 +6,12 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+from typing import Any
 
 from sim.appearance import SimAppearance
 from sim.catalogue import DEBRIS_NAMES, debris_spec
 from sim.crop import CropSpec
-from sonar_render import PRESETS
+from sonar_render import PRESETS, SonarConfig
 
 TAG_LETTERS = "abcdefghijklmnopqrstuvwxyz"
 MAX_DRAWS = len(TAG_LETTERS) ** 2
@@ -83,6 +84,11 @@ class SyntheticConfig:
     """Domain randomisation ranges."""
     appearance: SimAppearance = dataclasses.field(default_factory=SimAppearance)
     """The simulator's appearance parameters (sim/appearance.py) the draws randomise around."""
+    sonar_overrides: tuple[tuple[str, Any], ...] = ()
+    """(`sonar_render.SonarConfig` field, value) pairs set on the sonar after the appearance's
+    parameters: model switches no appearance parameter holds (``("speckle_model", "incoherent")``,
+    ``("sidelobe_level_db", None)``); empty by default, and then left out of the JSON, so the
+    hashes of sets made before the field existed stay the same."""
     seed: int = 0
     """Seeds every draw and frame."""
 
@@ -95,10 +101,24 @@ class SyntheticConfig:
             raise ValueError(f"unknown sonar preset {self.sonar!r}; choose one of {sorted(PRESETS)}")
         for name in self.objects:
             debris_spec(name)
+        fields = {field.name for field in dataclasses.fields(SonarConfig)}
+        unknown = sorted({name for name, _ in self.sonar_overrides} - fields)
+        if unknown:
+            raise ValueError(f"sonar_overrides names unknown SonarConfig fields {unknown}")
+        self.sonar_config(self.appearance)  # SonarConfig validates the values
+
+    def sonar_config(self, appearance: SimAppearance) -> SonarConfig:
+        """The preset with `appearance`'s parameters, then `sonar_overrides`, set (a draw's changes
+        come on top)."""
+        return dataclasses.replace(appearance.sonar_config(PRESETS[self.sonar]), **dict(self.sonar_overrides))
 
     def to_json(self) -> dict:
         data = dataclasses.asdict(self)
         data["appearance"] = self.appearance.to_json()  # flat named parameters, as calibration fits them
+        if self.sonar_overrides:
+            data["sonar_overrides"] = [list(pair) for pair in self.sonar_overrides]
+        else:
+            del data["sonar_overrides"]
         return data
 
     @classmethod
@@ -107,7 +127,8 @@ class SyntheticConfig:
         randomisation = {k: tuple(v) if isinstance(v, list) else v for k, v in data["randomisation"].items()}
         return cls(**{**data, "objects": tuple(data["objects"]), "crop": CropSpec(**data["crop"]),
                       "randomisation": Randomisation(**randomisation),
-                      "appearance": SimAppearance.from_json(data["appearance"])})
+                      "appearance": SimAppearance.from_json(data["appearance"]),
+                      "sonar_overrides": tuple(tuple(pair) for pair in data.get("sonar_overrides", ()))})
 
     @property
     def config_hash(self) -> str:

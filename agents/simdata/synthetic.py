@@ -32,7 +32,6 @@ from models.io import LOCK_NAME, exclusive_lock, write_atomic
 from sim.catalogue import debris_spec
 from sim.scene import SonarScene, TargetLayout
 from sim.view_source import SimTarget, SimViewSource
-from sonar_render import PRESETS
 
 MANIFEST_NAME = "manifest.json"
 @dataclasses.dataclass(frozen=True)
@@ -106,7 +105,7 @@ def draw_view_source(config: SyntheticConfig, draw: SceneDraw) -> tuple[SimViewS
     slant_m = draw.distance_m / math.cos(math.radians(draw.tilt_deg))
     appearance = config.appearance.randomised(np.random.default_rng(draw.appearance_seed),
                                               config.randomisation.appearance_spread)
-    base = appearance.sonar_config(PRESETS[config.sonar])
+    base = config.sonar_config(appearance)
     window = config.randomisation.range_window_m
     sonar = dataclasses.replace(
         base,
