@@ -119,10 +119,14 @@ def test_the_summary_pairs_seeds_with_full(tmp_path):
 
 def test_quick_run_writes_the_table_and_resumes(tmp_path, real_data_dir):
     argv = ["experiment", "sim-ablation", "--quick", "--out", str(tmp_path), "--data-dir", str(real_data_dir),
-            "--terms", "side_lobes", "--sim-per-object", "2", "--realism"]
+            "--terms", "side_lobes,rician_glints", "--sim-per-object", "2", "--realism"]
     assert main(argv) == 0
     summary = json.loads((tmp_path / "ablation.json").read_text())
-    assert list(summary["rows"]) == [FULL, "side_lobes"]
+    assert list(summary["rows"]) == [FULL, "side_lobes", "rician_glints"]
+    glints = summary["rows"]["rician_glints"]  # the shipped calibration has no steady glints: full's set
+    assert glints["same_as_full"] and glints["test_accuracy"] == summary["rows"][FULL]["test_accuracy"]
+    assert not (tmp_path / "results" / "rician_glints-seed0.json").exists()
+    assert [r["row"] for r in summary["per_seed"]] == [FULL, "side_lobes"]
     for block in summary["rows"].values():
         for figure in ("test_accuracy", "training_sector_accuracy"):
             assert 0.0 <= block[figure]["mean"] <= 1.0 and len(block[figure]["per_seed"]) == 1

@@ -14,14 +14,15 @@ stopping on the real validation frames, fit seed 1000 + seed, so seed s starts f
 draws in every row), scored once on the real test sectors and once on the real training sectors
 (the figure to choose terms by; the test sectors steer nothing). The difference to ``full`` is
 taken per seed (paired). A term already off in ``full`` (its switch leaves the set's settings as
-they are) renders the very set of ``full``, shares its fits and is marked ``same_as_full``.
+they are) would render the very set of ``full``: its row takes ``full``'s results and is marked
+``same_as_full``.
 Optionally (``realism``) each row's set also gets the realism report's domain-classifier AUC
 (`agents.evaluation.realism.domain_classifier`, seed-independent).
 
 Caching: each (row, seed) result is ``DIR/results/<row>-seed<s>.json`` (with the fits hash and
 the set's hash), each AUC ``DIR/results/<row>-realism.json``, the CNNs ``DIR/models`` and the
-sets ``SIM_ROOT/synthetic-<hash>``, so a rerun resumes. ``DIR/ablation.json`` and
-``DIR/ablation.md`` (the table) are rewritten after every row.
+sets ``SIM_ROOT/synthetic-<hash>``, so a rerun resumes. Outputs: ``DIR/ablation.json`` and
+``DIR/ablation.md`` (the table).
 """
 
 from __future__ import annotations
@@ -44,7 +45,6 @@ from agents.simdata.config import SyntheticConfig
 from models.io import write_atomic
 from models.splits import TEST, TRAIN
 from models.threads import set_torch_threads
-from sim.appearance import SimAppearance
 
 
 @dataclasses.dataclass(frozen=True)
@@ -144,7 +144,7 @@ class SimAblation:
         if row == FULL:
             return self.config.synthetic
         if row == PHYSICS_DEFAULTS:
-            return dataclasses.replace(self.config.synthetic, appearance=SimAppearance())
+            return self.config.uncalibrated_synthetic
         return TERMS[row].off(self.config.synthetic)
 
     def same_as_full(self, row: str) -> bool:
@@ -198,27 +198,28 @@ class SimAblation:
         return result
 
     def run(self, executor: Executor | None = None) -> dict:
-        """Every row in turn: its set rendered where missing (on ``executor``), its seeds fitted
-        (one task each, :func:`_row_task`), its AUC where asked; the summary rewritten after each."""
+        """Every row's set rendered where missing (on ``executor``), then every row and seed as one
+        task (:func:`_row_task`; seed 0 of every row first), then the AUCs where asked. The
+        ablation, with its real and synthetic frames loaded here, is the tasks' shared input."""
         set_torch_threads(self.config.cnn.threads)
         executor = executor or LocalExecutor()
         self.experiment.real()
-        results: dict[str, list[dict]] = {}
-        aucs: dict[str, dict] = {}
-        summary: dict = {}
-        for row in tqdm(self.rows, desc="sim ablation", unit="row", disable=not self.progress):
+        for row in self.rows:
             self.experiment.synthetic(self.synthetic(row), executor)
-            results[row] = executor.map(_row_task, [(row, s) for s in range(self.config.seeds)], shared=self,
-                                        desc=f"{row} fits", unit="fit", progress=self.progress)
-            if self.realism is not None:
-                aucs[row] = self.realism_auc(row)
-            summary = self.summary(results, aucs)
-            write_atomic(self.out_dir / "ablation.json", json.dumps(summary, indent=2).encode())
-            write_atomic(self.out_dir / "ablation.md", markdown(summary).encode())
+        fitted = [row for row in self.rows if not self.same_as_full(row)]
+        jobs = [(row, s) for s in range(self.config.seeds) for row in fitted]
+        done = executor.map(_row_task, jobs, shared=self, desc="sim ablation fits", unit="fit", progress=self.progress)
+        results = {row: [r for r in done if r["row"] == (row if row in fitted else FULL)] for row in self.rows}
+        aucs = {row: self.realism_auc(row if row in fitted else FULL)
+                for row in tqdm(self.rows if self.realism is not None else (), desc="realism AUCs", unit="row",
+                                disable=not self.progress)}
+        summary = self.summary(results, aucs)
+        write_atomic(self.out_dir / "ablation.json", json.dumps(summary, indent=2).encode())
+        write_atomic(self.out_dir / "ablation.md", markdown(summary).encode())
         return summary
 
     def summary(self, results: dict[str, list[dict]], aucs: dict[str, dict]) -> dict:
-        """The rows finished so far: means, per-seed values and paired differences to ``full``."""
+        """Per row: means, per-seed values and paired differences to ``full``."""
         real = self.experiment.real()
         full = {r["seed"]: r for r in results[FULL]}
         rows = {}
@@ -242,7 +243,7 @@ class SimAblation:
             "stopped_on": REAL_VALIDATION,
             "calibrated": self.config.calibrated,
             "config": self.config.to_json(),
-            "per_seed": [r for runs in results.values() for r in runs],
+            "per_seed": [r for row, runs in results.items() if not self.same_as_full(row) for r in runs],
             "realism": {row: auc for row, auc in aucs.items()},
         }
 
