@@ -80,7 +80,8 @@ def test_greedy_stop_is_a_one_step_lookahead_on_the_reward():
     h = lambda *p: -sum(x * np.log(x) for x in p)  # noqa: E731
     eig = h(0.51, 0.49) - h(0.6, 0.4)
     assert expected_accuracy_gain(belief, confusion) == pytest.approx(0.05)
-    agent = GreedyEIGAgent(confusion, radius_m=3.0, reward=RewardWeights(), stop_confidence=0.99)
+    weights = RewardWeights(wrong=-1.0, look=0.01, move_per_m=0.004, info=0.1)  # the values worked above
+    agent = GreedyEIGAgent(confusion, radius_m=3.0, reward=weights, stop_confidence=0.99)
     assert agent.look_gain(belief) == pytest.approx(2 * 0.05 + 0.1 * eig)
     assert agent.look_cost(0, 1) == pytest.approx(0.01 + 0.004 * 3.0 * np.pi / 4)
     assert 0.1 * eig < agent.look_cost(0, 1) < agent.look_gain(belief)
@@ -96,7 +97,7 @@ def test_greedy_stop_is_a_one_step_lookahead_on_the_reward():
     indifferent = GreedyEIGAgent(confusion, 3.0, RewardWeights(correct=0.0, wrong=0.0), stop_confidence=0.99)
     assert indifferent.act(two(belief)) == STOP_ACTION
     # the confidence stop still caps it
-    assert GreedyEIGAgent(confusion, 3.0, RewardWeights(), stop_confidence=0.5).act(two(belief)) == STOP_ACTION
+    assert GreedyEIGAgent(confusion, 3.0, weights, stop_confidence=0.5).act(two(belief)) == STOP_ACTION
 
 
 def test_threshold_variants_set_the_stop_confidence(table):
