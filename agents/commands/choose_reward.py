@@ -34,6 +34,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from agents.training.reward_search import reward_grid, search_rewards, training_template
 
     if not args.look_costs or not args.wrong_penalties:
@@ -46,8 +48,6 @@ def run(args: argparse.Namespace) -> int:
         result = search_rewards(args.out, training_template(args.cnn, args.data_dir, args.timesteps),
                                 candidates, seeds=args.seeds, episodes=args.episodes, conditions=tuple(args.conditions),
                                 executor=executor)
-    import numpy as np
-
     print("| candidate | " + " | ".join(f"{c} D (accuracy, looks), mean over seeds" for c in args.conditions)
           + " | mean D |")
     print("| --- | " + " | ".join("---" for _ in args.conditions) + " | --- |")

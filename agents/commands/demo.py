@@ -17,9 +17,8 @@ from pathlib import Path
 
 from agents.commands.common import SEED, add_data_dir, add_executor, make_executor
 from agents.evaluation.config import EvaluateConfig
-from agents.training.config import TrainConfig
+from agents.training.config import mixed_training_config, seed_name
 from models.cnn_train_config import CNNTrainConfig
-from models.protocol import TRAINING_CONDITION
 from models.paths import CNN_REPORT_NAME, DEMO_DIR, RUNS_DIR, cnn_checkpoint, resolve_data_dir
 from models.turntable import Task, TurntableDataset
 
@@ -128,12 +127,10 @@ def run(args: argparse.Namespace) -> int:
     jobs = {}
     for k in range(preset.policy_seeds):
         for base, (agent, orientation, info) in POLICIES.items():
-            name = base if k == 0 else f"{base}_seed{args.seed + k}"
-            jobs[name] = TrainConfig(
+            name = seed_name(base, args.seed + k, args.seed)
+            jobs[name] = mixed_training_config(
                 agent=agent, out_dir=out / "ppo" / name, cnn_dir=cnn_dir, data_dir=data_dir,
-                timesteps=preset.ppo_timesteps, seed=args.seed + k,
-                perturbed_probability=TRAINING_CONDITION.perturbed_probability,
-                arc_probability=TRAINING_CONDITION.arc_probability, orientation_features=orientation, info_reward=info)
+                timesteps=preset.ppo_timesteps, seed=args.seed + k, orientation_features=orientation, info_reward=info)
     for name, config in jobs.items():
         changed = changed_settings(config)
         if changed:  # the demo owns its folders: a policy from other settings is retrained, not resumed

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from agents.env import ENV_ID, RewardWeights
 from models.paths import DEFAULT_CNN_DIR, DEFAULT_POLICY_ROOT
-from models.protocol import VIEWPOINT_RADIUS_M
+from models.protocol import TRAINING_CONDITION, VIEWPOINT_RADIUS_M
 
 PPO_AGENTS = ("proposed", "model_free")
 
@@ -106,3 +106,15 @@ def config_from_json(data: dict) -> TrainConfig:
     for key in ("out_dir", "cnn_dir", "data_dir"):
         data[key] = None if data[key] is None else Path(data[key])
     return TrainConfig(**data)
+
+
+def mixed_training_config(**settings) -> TrainConfig:
+    """A job on the training mix of clean, perturbed and occluded-arc episodes that the demo's
+    policies and the fusion model use (`models.protocol.TRAINING_CONDITION`)."""
+    return TrainConfig(perturbed_probability=TRAINING_CONDITION.perturbed_probability,
+                       arc_probability=TRAINING_CONDITION.arc_probability, **settings)
+
+
+def seed_name(name: str, seed: int, first_seed: int) -> str:
+    """The policy name of one training seed: the first keeps ``name``, the others ``name_seedS``."""
+    return name if seed == first_seed else f"{name}_seed{seed}"

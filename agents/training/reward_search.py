@@ -9,9 +9,9 @@ the largest **mean over conditions of D**, its accuracy minus the baselines' acc
 curve at its own mean looks (the report's frontier statement). D rewards an agent for being more
 accurate than a stop rule that looks as often, which is what a viewpoint policy is for; but D
 alone grows with the look cost, because the curve is steepest at few looks, and would pick a
-policy that stops early, well below the accuracy the looks allow. The margin fixes the operating point near the ceiling, where the
-issue's targets lie; raw accuracy alone would pick the candidate that looks most. Test sectors are
-never read.
+policy that stops early, well below the accuracy the looks allow. The margin fixes the operating
+point near the ceiling, where the issue's targets lie; raw accuracy alone would pick the
+candidate that looks most. Test sectors are never read.
 
 Outputs under ``out``: ``candidates/NAME/`` (one policy each; a rerun resumes them), ``validation/``
 (the training-partition report) and ``reward_search.json`` (every candidate's D, accuracy and looks
@@ -29,11 +29,11 @@ import numpy as np
 
 from agents.env import RewardWeights
 from agents.executors import Executor
-from agents.training.config import TrainConfig
+from agents.training.config import TrainConfig, mixed_training_config, seed_name
 from models.look_table import LookTable
 from models.io import ensure_writable_dir, exclusive_lock, write_atomic
 from models.paths import resolve_data_dir
-from models.protocol import CONDITIONS, TRAINING_CONDITION
+from models.protocol import CONDITIONS
 
 LOOK_COSTS = (0.003, 0.01, 0.03, 0.05, 0.1)
 """lambda_2 values searched (cost of one more look)."""
@@ -76,15 +76,8 @@ def choose(scores: dict[str, dict[str, float]], shortfall: dict[str, dict[str, f
 
 
 def training_template(cnn_dir: Path, data_dir: Path | None = None, timesteps: int = 200_000) -> TrainConfig:
-    """The demo's ``proposed`` training job (its mix of conditions); candidates change its reward
-    and seed."""
-    return TrainConfig(agent="proposed", cnn_dir=cnn_dir, data_dir=data_dir, timesteps=timesteps,
-                       perturbed_probability=TRAINING_CONDITION.perturbed_probability,
-                       arc_probability=TRAINING_CONDITION.arc_probability)
-
-
-def _policy_name(candidate: str, seed: int, first_seed: int) -> str:
-    return candidate if seed == first_seed else f"{candidate}_seed{seed}"
+    """The demo's ``proposed`` training job; candidates change its reward and seed."""
+    return mixed_training_config(agent="proposed", cnn_dir=cnn_dir, data_dir=data_dir, timesteps=timesteps)
 
 
 def search_rewards(out: Path, template: TrainConfig, candidates: tuple[RewardWeights, ...] | None = None,
@@ -114,11 +107,11 @@ def search_rewards(out: Path, template: TrainConfig, candidates: tuple[RewardWei
             table = load_or_build_look_table(template.cnn_dir, data_dir=template.data_dir, progress=True)
             fusion_cache = template.cnn_dir
         fusion, _ = load_or_fit_fusion(table, fusion_cache)
-        jobs = {(name, seed): dataclasses.replace(template, out_dir=out / "candidates" / _policy_name(name, seed, seeds[0]),
+        jobs = {(name, seed): dataclasses.replace(template, out_dir=out / "candidates" / seed_name(name, seed, seeds[0]),
                                                   reward=weights, seed=seed)
                 for name, weights in zip(names, candidates) for seed in seeds}
         train_policies(list(jobs.values()), table=table, executor=executor, fusion=fusion)
-        policies = {(name, seed): _policy_name(name, seed, seeds[0]) for name, seed in jobs}
+        policies = {(name, seed): seed_name(name, seed, seeds[0]) for name, seed in jobs}
         report = evaluate(EvaluateConfig(
             agents=BASELINES, out_dir=out / "validation", episodes=episodes, seed=seeds[0], cnn_dir=template.cnn_dir,
             data_dir=template.data_dir, policy_dirs=tuple((policies[key], c.out_dir) for key, c in jobs.items()),
