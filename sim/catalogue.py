@@ -35,6 +35,20 @@ divided by `REAL_BEAM_WIDTH_PX`, the width of ARIS's beam blocks), averaged over
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
+from pathlib import Path
+
+SCENE_PATH = Path(__file__).resolve().parent / "assets" / "fls_scene.xml"
+"""The MJCF scene: seafloor, turntable plate, UUV and the geometry of every catalogue object."""
+
+
+@functools.lru_cache(maxsize=None)
+def scene_digest(path: Path = SCENE_PATH) -> str:
+    """SHA-256 (16 hex digits) of the scene file: what renders depend on besides their settings, so
+    every cache of rendered frames (synthetic sets, calibration trials) is keyed by it too."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
 
 STANDING = "standing"
 SIDEWAYS = "sideways"

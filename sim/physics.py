@@ -18,9 +18,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from sim.catalogue import CATALOGUE, PLATFORM_NAME, POSES, SIDEWAYS, debris_spec
-
-SCENE_PATH = Path(__file__).resolve().parent / "assets" / "fls_scene.xml"
+from sim.catalogue import CATALOGUE, PLATFORM_NAME, POSES, SCENE_PATH, SIDEWAYS, debris_spec
 
 SONAR_GEOM_GROUP = 4
 """MJCF geom group of everything the sonar can see (groups 2 and 3 are visual and collision)."""

@@ -9,8 +9,10 @@ import pytest
 
 from models import io as model_io
 from agents.cli import main
+from agents.simdata import config as synthetic_config
 from agents.simdata.config import Randomisation, SyntheticConfig
 from agents.simdata.synthetic import MANIFEST_NAME, generate, read_manifest
+from sim.catalogue import scene_digest
 from models.turntable import Task, TurntableDataset
 
 TINY = SyntheticConfig(per_object=2, frames=6, objects=("can", "wrench"), seed=3)
@@ -69,6 +71,19 @@ def test_manifest_hash_changes_with_the_config():
     }
     assert len(hashes) == 4
     assert dataclasses.replace(TINY).config_hash == TINY.config_hash
+
+
+def test_the_hash_follows_the_scene_geometry(tmp_path, monkeypatch):
+    """A set rendered from another version of the MJCF scene (an object's geometry changed) must not
+    be resumed or reused as this one."""
+    from sim.catalogue import SCENE_PATH
+
+    edited = tmp_path / "scene.xml"
+    edited.write_bytes(SCENE_PATH.read_bytes().replace(b"</mujoco>", b"<!-- one geom moved -->\n</mujoco>"))
+    assert scene_digest(edited) != scene_digest(SCENE_PATH)
+    before = TINY.config_hash
+    monkeypatch.setattr(synthetic_config, "scene_digest", lambda: scene_digest(edited))
+    assert TINY.config_hash != before
 
 
 def test_a_folder_of_another_config_is_refused(tmp_path):

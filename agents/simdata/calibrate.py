@@ -44,7 +44,7 @@ from models.io import exclusive_lock, write_atomic
 from models.splits import TRAIN, sector_partition
 from models.turntable import Task, TurntableDataset, read_gray
 from sim.appearance import OBJECT_PARAMETERS, SimAppearance
-from sim.catalogue import DEBRIS_NAMES, PLATFORM_NAME
+from sim.catalogue import DEBRIS_NAMES, PLATFORM_NAME, scene_digest
 from sim.crop_statistics import crop_statistics, standardised_distance, summarise
 
 GLOBAL_SEARCH: dict[str, tuple[float, float]] = {
@@ -133,6 +133,7 @@ class CalibrationConfig:
     def config_hash(self) -> str:
         """Hash of everything but the trial and round counts: a rerun with more extends the same studies."""
         search = {k: v for k, v in self.to_json().items() if k not in ("global_trials", "object_trials", "rounds")}
+        search["scene"] = scene_digest()  # trials rendered with another geometry are not resumed into this fit
         return hashlib.sha256(json.dumps(search, sort_keys=True).encode()).hexdigest()[:16]
 
 

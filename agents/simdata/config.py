@@ -9,7 +9,7 @@ import json
 from typing import Any
 
 from sim.appearance import SimAppearance
-from sim.catalogue import DEBRIS_NAMES, debris_spec
+from sim.catalogue import DEBRIS_NAMES, debris_spec, scene_digest
 from sim.crop import CropSpec
 from sonar_render import PRESETS, SonarConfig
 
@@ -132,5 +132,8 @@ class SyntheticConfig:
 
     @property
     def config_hash(self) -> str:
-        """SHA-256 (16 hex digits) of the canonical JSON of the config."""
-        return hashlib.sha256(json.dumps(self.to_json(), sort_keys=True).encode()).hexdigest()[:16]
+        """SHA-256 (16 hex digits) of the canonical JSON of the config and of the scene file's digest
+        (`sim.catalogue.scene_digest`): a set rendered before an object's geometry changed is not
+        taken for one of the new geometry."""
+        keyed = {"config": self.to_json(), "scene": scene_digest()}
+        return hashlib.sha256(json.dumps(keyed, sort_keys=True).encode()).hexdigest()[:16]

@@ -29,7 +29,7 @@ import numpy as np
 from agents.executors import Executor, LocalExecutor
 from agents.simdata.config import MAX_DRAWS, TAG_LETTERS, SyntheticConfig
 from models.io import LOCK_NAME, exclusive_lock, write_atomic
-from sim.catalogue import debris_spec
+from sim.catalogue import debris_spec, scene_digest
 from sim.scene import SonarScene, TargetLayout
 from sim.view_source import SimTarget, SimViewSource
 
@@ -142,6 +142,7 @@ def _manifest(config: SyntheticConfig, draws: list[SceneDraw], complete: bool) -
     return {
         "config": config.to_json(),
         "config_hash": config.config_hash,
+        "scene_digest": scene_digest(),
         "layout": "<object>/object-<pose><draw tag>-frame-NNN.png; frame i of N at azimuth 360 i / N",
         "sequences": [dataclasses.asdict(d) for d in draws],
         "complete": complete,

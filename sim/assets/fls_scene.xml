@@ -201,14 +201,16 @@
       <geom class="sonar" type="cylinder" size="0.025 0.04" pos="0 0 0.045" material="metal"/>
     </body>
 
-    <!-- Flanged gate valve, 0.3 m across the flanges, with a 0.2 m stem and a 0.3 m lever on top. -->
+    <!-- Upright valve: a round body with flanged ports, a bonnet, a 0.15 m stem and a cross handle of
+         two 0.36 m bars on top (the real frames show a narrow upright body that looks the same from
+         every side and, nearer in range, the handle as an X that turns with the turntable). -->
     <body name="debris/valve" mocap="true" childclass="fls">
-      <geom class="sonar" type="cylinder" fromto="-0.13 0 0.06 0.13 0 0.06" size="0.04" material="metal"/>
-      <geom class="sonar" type="cylinder" fromto="-0.15 0 0.06 -0.13 0 0.06" size="0.06" material="metal"/>
-      <geom class="sonar" type="cylinder" fromto="0.13 0 0.06 0.15 0 0.06" size="0.06" material="metal"/>
-      <geom class="sonar" type="box" size="0.05 0.045 0.05" pos="0 0 0.09" material="metal"/>
-      <geom class="sonar" type="cylinder" size="0.015 0.1" pos="0 0 0.24" material="metal"/>
-      <geom class="sonar" type="box" size="0.15 0.01 0.008" pos="0 0 0.34" euler="0 0 60" material="metal"/>
+      <geom class="sonar" type="cylinder" size="0.05 0.06" pos="0 0 0.06" material="metal"/>
+      <geom class="sonar" type="cylinder" fromto="-0.08 0 0.06 0.08 0 0.06" size="0.025" material="metal"/>
+      <geom class="sonar" type="cylinder" size="0.03 0.03" pos="0 0 0.15" material="metal"/>
+      <geom class="sonar" type="cylinder" size="0.012 0.075" pos="0 0 0.255" material="metal"/>
+      <geom class="sonar" type="box" size="0.18 0.01 0.008" pos="0 0 0.33" euler="0 0 45" material="metal"/>
+      <geom class="sonar" type="box" size="0.18 0.01 0.008" pos="0 0 0.33" euler="0 0 135" material="metal"/>
     </body>
 
     <!-- Adjustable wrench lying flat, 0.3 m long: a 3.6 cm wide shaft and broad heads. -->
