@@ -201,7 +201,7 @@
       <geom class="sonar" type="cylinder" size="0.025 0.04" pos="0 0 0.045" material="metal"/>
     </body>
 
-    <!-- Upright valve: a round body with flanged ports, a bonnet, a 0.15 m stem and a cross handle of
+    <!-- Upright valve: a round body with two side ports, a bonnet, a 0.15 m stem and a cross handle of
          two 0.36 m bars on top (the real frames show a narrow upright body that looks the same from
          every side and, nearer in range, the handle as an X that turns with the turntable). -->
     <body name="debris/valve" mocap="true" childclass="fls">
