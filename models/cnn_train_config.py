@@ -35,6 +35,11 @@ class CNNTrainConfig:
     """Share of training images randomly re-cropped (removes the crop size/aspect cue)."""
     hflip: bool = True
     """Mirror across the bearing axis (a mirrored target is a plausible target)."""
+    weight_average_decay: float = 0.0
+    """Decay of an exponential moving average of the weights (and BatchNorm statistics), updated
+    every optimiser step; the average is what is validated, early-stopped and returned. 0 turns it
+    off (the raw weights). Averaging flattens the epoch-to-epoch swings of accuracy on another
+    domain than the training one (a sim-trained CNN on real frames)."""
     seed: int = 0
     threads: int = 2
     frames_per_sequence: int | None = None
@@ -47,3 +52,5 @@ class CNNTrainConfig:
         for name in ("width", "max_epochs", "batch_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.weight_average_decay < 1.0:
+            raise ValueError(f"weight_average_decay must lie in [0, 1), got {self.weight_average_decay}")

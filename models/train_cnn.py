@@ -47,10 +47,13 @@ class FrameSet:
     partition: np.ndarray
     fold: np.ndarray  # cross-fit membership (models.splits.crossfit_member: 0, 1 or NO_FOLD)
     paths: list[str] = field(default_factory=list)
+    poses: list[str] = field(default_factory=list)
+    """Pose of each frame's sequence as its file names say (``sideways``, ``standing``; a synthetic
+    set's carry the draw's tag, ``sidewaysaa``)."""
 
 
 def load_frames(dataset: TurntableDataset, split: str, seed: int, frames_per_sequence: int | None = None) -> FrameSet:
-    images, labels, azimuth, sequence, paths = [], [], [], [], []
+    images, labels, azimuth, sequence, paths, poses = [], [], [], [], [], []
     for s, frames in enumerate(tqdm(list(dataset.sequences.values()), desc="reading sequences", leave=False)):
         if frames_per_sequence:
             frames = frames[:: max(1, len(frames) // frames_per_sequence)]
@@ -60,12 +63,13 @@ def load_frames(dataset: TurntableDataset, split: str, seed: int, frames_per_seq
             azimuth.append(frame.azimuth_deg)
             sequence.append(s)
             paths.append(str(frame.path))
+            poses.append(frame.pose)
     azimuth = np.array(azimuth)
     if split == "sector":
         partition = sector_partition(azimuth)
     else:
         partition = random_frame_partition(len(images), np.random.default_rng(seed))
-    return FrameSet(images, np.array(labels), azimuth, np.array(sequence), partition, crossfit_member(azimuth), paths)
+    return FrameSet(images, np.array(labels), azimuth, np.array(sequence), partition, crossfit_member(azimuth), paths, poses)
 
 
 def _train_view(image: np.ndarray, config: CNNTrainConfig, rng: np.random.Generator) -> np.ndarray:
@@ -116,6 +120,10 @@ def fit(frames: FrameSet, train_idx: np.ndarray, val_idx: np.ndarray | None, num
     budget = epochs if epochs is not None else config.max_epochs
     steps_per_epoch = int(np.ceil(len(train_idx) / config.batch_size))
     schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, config.learning_rate, total_steps=budget * steps_per_epoch)
+    averaged = (torch.optim.swa_utils.AveragedModel(
+        model, multi_avg_fn=torch.optim.swa_utils.get_ema_multi_avg_fn(config.weight_average_decay), use_buffers=True)
+        if config.weight_average_decay > 0 else None)
+    scored = model if averaged is None else averaged.module  # what is validated and returned
     val_images = [preprocess(frames.images[i]) for i in val_idx] if val_idx is not None else []
     best = (-1.0, np.inf)
     best_state, best_epoch, history, stale = None, budget, [], 0
@@ -132,17 +140,19 @@ def fit(frames: FrameSet, train_idx: np.ndarray, val_idx: np.ndarray | None, num
             loss.backward()
             optimiser.step()
             schedule.step()
+            if averaged is not None:
+                averaged.update_parameters(model)
             total += loss.item() * len(batch)
         record = {"epoch": epoch, "train_loss": total / len(order)}
         if val_idx is not None:
-            probabilities = softmax(predict_logits(model, val_images))
+            probabilities = softmax(predict_logits(scored, val_images))
             labels = frames.labels[val_idx]
             record["val_accuracy"] = float((probabilities.argmax(1) == labels).mean())
             record["val_nll"] = nll(probabilities, labels)
             score = (record["val_accuracy"], record["val_nll"])
             if score[0] > best[0] or (score[0] == best[0] and score[1] < best[1]):
                 best, best_epoch, stale = score, epoch, 0
-                best_state = {k: v.clone() for k, v in model.state_dict().items()}
+                best_state = {k: v.clone() for k, v in scored.state_dict().items()}
             else:
                 stale += 1
             bar.set_postfix(val_acc=f"{record['val_accuracy']:.3f}", best=best_epoch)
@@ -150,8 +160,8 @@ def fit(frames: FrameSet, train_idx: np.ndarray, val_idx: np.ndarray | None, num
         if val_idx is not None and stale >= config.patience:
             break
     if best_state is not None:
-        model.load_state_dict(best_state)
-    return FitResult(model.eval(), best_epoch, history)
+        scored.load_state_dict(best_state)
+    return FitResult(scored.eval(), best_epoch, history)
 
 
 def _size_shortcut_accuracy(frames: FrameSet, train_idx: np.ndarray, test_idx: np.ndarray) -> float:

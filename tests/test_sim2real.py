@@ -15,8 +15,10 @@ from agents.cli import main
 from agents.experiments.sim2real import (SIM_ARMS, Sim2RealExperiment, epoch_indices, every_nth_of_each_sequence,
                                          k_shot_indices, validation_indices)
 from agents.experiments.sim2real_config import QUICK, SHOTS
+from models.cnn import CNNConfig, SonarCNN
+from models.preprocess import preprocess
 from models.splits import CROSSFIT_GUARD_DEG, TEST, TRAIN, crossfit_member, sector_partition
-from models.train_cnn import FrameSet
+from models.train_cnn import FrameSet, predict_logits
 from sim.appearance import SimAppearance
 
 
@@ -38,6 +40,21 @@ def _frames(classes: int = 3, lengths: tuple[int, ...] = (103,), seed: int = 0) 
     azimuth = np.array(azimuth)
     return FrameSet(images, np.array(labels), azimuth, np.array(sequence), sector_partition(azimuth),
                     crossfit_member(azimuth))
+
+
+def test_accuracy_by_pose_splits_the_frames_of_a_partition_by_their_pose(tmp_path):
+    frames = _frames(lengths=(40,))
+    frames = dataclasses.replace(frames, poses=["standing" if i % 3 else "sideways" for i in range(len(frames.labels))])
+    experiment = Sim2RealExperiment(QUICK, tmp_path, tmp_path / "no-data", tmp_path / "no-sim", progress=False)
+    experiment._real, experiment._class_names = frames, ("a", "b", "c")
+    model = SonarCNN(CNNConfig(num_classes=3, width=4)).eval()
+    index = np.flatnonzero(frames.partition == TRAIN)
+    correct = predict_logits(model, [preprocess(frames.images[i]) for i in index]).argmax(1) == frames.labels[index]
+    poses = np.array(frames.poses)[index]
+    by_pose = experiment.accuracy_by_pose(model, TRAIN)
+    assert by_pose == pytest.approx({"sideways": correct[poses == "sideways"].mean(),
+                                     "standing": correct[poses == "standing"].mean()})
+    assert experiment.accuracy(model, TRAIN) == pytest.approx(correct.mean())
 
 
 def test_k_shot_draws_k_pool_frames_per_class():

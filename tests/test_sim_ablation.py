@@ -12,7 +12,7 @@ import pytest
 
 from agents.cli import main
 from agents.experiments.sim2real_config import QUICK
-from agents.experiments.sim_ablation import FULL, ROWS, TERMS, SimAblation, markdown, parse_rows
+from agents.experiments.sim_ablation import BY_POSE, FULL, ROWS, TERMS, SimAblation, markdown, parse_rows
 from agents.simdata.config import SyntheticConfig
 from agents.simdata.synthetic import draw_view_source, sample_draw
 from models.splits import TEST, TRAIN
@@ -103,7 +103,8 @@ def test_the_summary_pairs_seeds_with_full(tmp_path):
     ablation.experiment._class_names = ("a", "b")
 
     def result(row, seed, test, train):
-        return {"row": row, "seed": seed, "test_accuracy": test, "training_sector_accuracy": train, "fit_seconds": 1.0}
+        return {"row": row, "seed": seed, "test_accuracy": test, "training_sector_accuracy": train, "fit_seconds": 1.0,
+                BY_POSE: {"sideways": train - 0.1, "standing": train + 0.1}}
 
     results = {FULL: [result(FULL, 0, 0.30, 0.40), result(FULL, 1, 0.20, 0.30)],
                "side_lobes": [result("side_lobes", 0, 0.35, 0.38), result("side_lobes", 1, 0.30, 0.31)]}
@@ -113,8 +114,10 @@ def test_the_summary_pairs_seeds_with_full(tmp_path):
     assert block["test_accuracy"]["diff_vs_full"]["per_seed"] == pytest.approx([0.05, 0.10])
     assert block["training_sector_accuracy"]["diff_vs_full"]["mean"] == pytest.approx(-0.005)
     assert summary["test_frames"] == 2 and summary["training_sector_frames"] == 3 and summary["chance"] == 0.5
+    assert block[BY_POSE] == pytest.approx({"sideways": 0.245, "standing": 0.445})
     table = markdown(summary)
     assert "| side_lobes | 0.325 (0.350, 0.300) | +0.075 (+0.050, +0.100) |" in table
+    assert "| sideways 0.245, standing 0.445 |" in table
 
 
 def test_quick_run_writes_the_table_and_resumes(tmp_path, real_data_dir):
@@ -131,6 +134,7 @@ def test_quick_run_writes_the_table_and_resumes(tmp_path, real_data_dir):
         for figure in ("test_accuracy", "training_sector_accuracy"):
             assert 0.0 <= block[figure]["mean"] <= 1.0 and len(block[figure]["per_seed"]) == 1
         assert 0.0 <= block["realism_auc"] <= 1.0
+        assert set(block[BY_POSE]) == {"sideways", "standing"}  # the real data's two poses
     assert summary["rows"][FULL]["test_accuracy"]["diff_vs_full"]["per_seed"] == [0.0]
     assert "| side_lobes |" in (tmp_path / "ablation.md").read_text()
     cached = sorted((tmp_path / "results").iterdir())

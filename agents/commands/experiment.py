@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_ablation(args: argparse.Namespace) -> int:
-    from agents.experiments.sim_ablation import SimAblation, parse_rows
+    from agents.experiments.sim_ablation import BY_POSE, SimAblation, parse_rows
 
     rows = parse_rows(args.terms)
     config = _config(args)
@@ -91,7 +91,8 @@ def run_ablation(args: argparse.Namespace) -> int:
     for row, block in summary["rows"].items():
         print(f"{row:20s} test {block['test_accuracy']['mean']:.3f} ({block['test_accuracy']['diff_vs_full']['mean']:+.3f})"
               f"  training sectors {block['training_sector_accuracy']['mean']:.3f} "
-              f"({block['training_sector_accuracy']['diff_vs_full']['mean']:+.3f})")
+              f"({block['training_sector_accuracy']['diff_vs_full']['mean']:+.3f})"
+              + "".join(f"  {pose} {value:.3f}" for pose, value in block[BY_POSE].items()))
     print(f"results: {Path(args.out) / 'ablation.json'}, table {Path(args.out) / 'ablation.md'}")
     return 0
 

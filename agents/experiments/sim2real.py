@@ -187,13 +187,24 @@ class Sim2RealExperiment:
     def arm_synthetic(self, arm: SimArm) -> SyntheticConfig:
         return self.config.synthetic if arm.calibrated else self.config.uncalibrated_synthetic
 
-    def accuracy(self, model, partition: int = TEST) -> float:
-        """Single-look accuracy of `model` on the real frames of `partition` (models.splits)."""
+    def _correct(self, model, partition: int) -> np.ndarray:
+        """Whether `model`'s single look is right, per real frame of `partition` (models.splits)."""
         frames = self.real()
         index = np.flatnonzero(frames.partition == partition)
         if partition not in self._views:
             self._views[partition] = [preprocess(frames.images[i]) for i in index]
-        return float((predict_logits(model, self._views[partition]).argmax(1) == frames.labels[index]).mean())
+        return predict_logits(model, self._views[partition]).argmax(1) == frames.labels[index]
+
+    def accuracy(self, model, partition: int = TEST) -> float:
+        """Single-look accuracy of `model` on the real frames of `partition` (models.splits)."""
+        return float(self._correct(model, partition).mean())
+
+    def accuracy_by_pose(self, model, partition: int = TEST) -> dict[str, float]:
+        """Single-look accuracy on the real frames of `partition`, per pose (``sideways``,
+        ``standing``): where a simulator fails, it is often one pose of every object."""
+        correct = self._correct(model, partition)
+        poses = np.asarray(self.real().poses)[self.real().partition == partition]
+        return {pose: float(correct[poses == pose].mean()) for pose in sorted(set(poses))}
 
     # ----- fits ---------------------------------------------------------------------------------
 

@@ -164,7 +164,7 @@ class SimAblation:
         synthetic = self.synthetic(row)
         path = self.out_dir / "results" / f"{row}-seed{seed}.json"
         cached = self._cached(path, synthetic, "fits_hash", self.config.fits_hash)
-        if cached is not None:
+        if cached is not None and BY_POSE in cached:
             return cached
         started = time.perf_counter()
         experiment = self.experiment
@@ -172,6 +172,7 @@ class SimAblation:
         result = {"row": row, "seed": seed, "train_images": len(experiment.synthetic(synthetic).labels), **record,
                   "test_accuracy": experiment.accuracy(model, TEST),
                   "training_sector_accuracy": experiment.accuracy(model, TRAIN),
+                  BY_POSE: experiment.accuracy_by_pose(model, TRAIN),
                   "seconds": round(time.perf_counter() - started, 1),
                   "synthetic_hash": synthetic.config_hash, "fits_hash": self.config.fits_hash}
         write_atomic(path, json.dumps(result, indent=2).encode())
@@ -232,6 +233,8 @@ class SimAblation:
                 diffs = [r[figure] - full[r["seed"]][figure] for r in runs if r["seed"] in full]
                 block[figure] = {"mean": float(np.mean(values)), "std": float(np.std(values)), "per_seed": values,
                                  "diff_vs_full": {"mean": float(np.mean(diffs)), "per_seed": diffs}}
+            poses = sorted({pose for r in runs for pose in r.get(BY_POSE, {})})
+            block[BY_POSE] = {pose: float(np.mean([r[BY_POSE][pose] for r in runs])) for pose in poses}
             block["realism_auc"] = aucs[row]["auc"] if row in aucs else None
             rows[row] = block
         return {
@@ -250,6 +253,8 @@ class SimAblation:
 
 FIGURES = ("test_accuracy", "training_sector_accuracy")
 """What each fit is scored by."""
+BY_POSE = "training_sector_accuracy_by_pose"
+"""Each fit's training-sector accuracy per real pose (a diagnostic: which pose the set fails on)."""
 
 
 def _switched_off(row: str) -> str:
@@ -279,12 +284,14 @@ def markdown(summary: dict) -> str:
              f"diff: paired, row minus full, same seeds. Chance {summary['chance']:.3f}; "
              f"{summary['test_frames']} test-sector and {summary['training_sector_frames']} training-sector frames.",
              "",
-             "| row | test sectors | diff vs full | training sectors | diff vs full | realism AUC | switched off |",
-             "|---|---|---|---|---|---|---|"]
+             "| row | test sectors | diff vs full | training sectors | diff vs full | training sectors by pose "
+             "| realism AUC | switched off |",
+             "|---|---|---|---|---|---|---|---|"]
     for row, block in summary["rows"].items():
         test, train = block["test_accuracy"], block["training_sector_accuracy"]
         auc = "" if block["realism_auc"] is None else f"{block['realism_auc']:.3f}"
+        poses = ", ".join(f"{pose} {value:.3f}" for pose, value in block[BY_POSE].items())
         note = " (already off in full: the same set and fits)" if block["same_as_full"] else ""
-        lines.append(f"| {row} | {cell(test)} | {cell(test, 'diff')} | {cell(train)} | {cell(train, 'diff')} | {auc} | "
-                     f"{block['switched_off']}{note} |")
+        lines.append(f"| {row} | {cell(test)} | {cell(test, 'diff')} | {cell(train)} | {cell(train, 'diff')} | {poses} "
+                     f"| {auc} | {block['switched_off']}{note} |")
     return "\n".join(lines) + "\n"
