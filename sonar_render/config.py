@@ -118,8 +118,9 @@ class SonarConfig:
     empty-plate frames of the training sectors, rendered at 2.4 m and 40 deg with the default
     appearance (tests/test_sim_texture.py checks them): plate level median / std / skew
     130 / 27 / -0.08 real, 128 / 30 / 0.07 sim; tank floor 64 / 22 / 0.23 real, 62 / 22 / 0.1 sim;
-    intensity autocorrelation across pixels 0.71 0.43 0.17 0.12 0.09 real, 0.73 0.45 0.20 0.13 0.07
-    sim; along range 0.38 0.09 real, 0.35 0.04 sim."""
+    intensity autocorrelation across pixels 0.71 0.43 0.17 0.12 0.09 real, 0.69 0.39 0.13 0.07 0.02
+    sim; along range 0.38 0.09 real, 0.33 0.03 sim (with each row of a beam block one value,
+    `sonar_render.fan`)."""
     display_range_db: float = 24.8
     """Span in dB from black to white in the 8-bit image."""
     display_power: float = 0.2

@@ -5,10 +5,13 @@ sits below the bottom edge at the horizontal centre, range grows upwards, starbo
 right. Pixels outside the fan are 0 (and label 0).
 
 With `SonarConfig.beam_blocks` (the default) each beam is drawn as a block across its azimuth width,
-as in ARIS images (real crops: 65% of horizontally adjacent pixels are exactly equal, beams about
-2.75 px wide): the map's beam coordinate is rounded to the nearest beam, so the bilinear remap
-blends along range only (a pixel never skips a range sample, as nearest sampling would where
-pixels are coarser than range bins). Otherwise the remap is bilinear in both.
+as in ARIS images (real crops: 64% of horizontally adjacent pixels are exactly equal, beams about
+2.75 px wide): the map's beam coordinate is rounded to the nearest beam, and every pixel of one
+row of a block samples the range where that row crosses the beam's centre line, so a block's row
+is one value; the bilinear remap blends along range only (a pixel never skips a range sample, as
+nearest sampling would where pixels are coarser than range bins). Sampling each pixel at its own
+range instead blends neighbouring range samples differently across the block, and only 26% of
+adjacent pixels of the rendered crops were equal. Otherwise the remap is bilinear in both.
 
 Images go through one bilinear `cv2.remap` with float maps (CV_32FC1): with OpenCV 5's SIMD remap
 these are faster than the fixed-point CV_16SC2 maps for 8-bit images (about 190 vs 250 us for the
@@ -44,7 +47,6 @@ class FanConverter:
 
         cols, rows = np.meshgrid(np.arange(self.width_px), np.arange(self.height_px))
         range_m, azimuth_deg = self.pixel_to_range_azimuth(cols, rows)
-        bin_coord = (range_m - config.range_min_m) / config.range_bin_m - 0.5
         beam_coord = (azimuth_deg - config.beam_angles_deg[0]) / config.beam_spacing_deg
         inside = (
             (range_m >= config.range_min_m)
@@ -54,7 +56,14 @@ class FanConverter:
         # Clamp inside the fan so edge pixels interpolate from the edge cells, not from black.
         beam_coord = np.clip(beam_coord, 0, config.num_beams - 1)
         if config.beam_blocks:
-            beam_coord = np.rint(beam_coord)  # each beam a block: its own column, never a blend
+            # Each beam a block: its own column, never a blend, and within one row of the block one
+            # range sample, where the row crosses the beam's centre line (so every pixel of it is
+            # equal, as in ARIS frames); rows still blend along range.
+            beam_coord = np.rint(beam_coord)
+            centre_deg = config.beam_angles_deg[0] + beam_coord * config.beam_spacing_deg
+            forward_m = self.config.range_max_m - (rows + 0.5) * self.metres_per_px
+            range_m = np.where(inside, forward_m / np.cos(np.radians(centre_deg)), range_m)
+        bin_coord = (range_m - config.range_min_m) / config.range_bin_m - 0.5
         map_x = np.where(inside, beam_coord, _OUTSIDE).astype(np.float32)
         map_y = np.where(inside, np.clip(bin_coord, 0, config.num_range_bins - 1), _OUTSIDE).astype(np.float32)
         self._linear_maps = (map_x, map_y)

@@ -436,6 +436,18 @@ def test_beam_blocks_draw_each_beam_as_one_column_of_the_polar_image():
     assert np.mean(smooth[rows, cols] == polar[0, beam.astype(int)]) < 0.6  # bilinear blends beams
 
 
+def test_every_row_of_a_beam_block_is_one_value_as_in_aris_frames():
+    config = dataclasses.replace(ARIS_EXPLORER_3000, fan_width_px=480)
+    polar = np.random.default_rng(1).integers(1, 255, (config.num_range_bins, config.num_beams), dtype=np.uint8)
+    converter = fan_converter(config)
+    fan = converter.image(polar)  # varies along range too: a pixel's own range would blend samples
+    _, azimuth = converter.pixel_to_range_azimuth(*np.meshgrid(np.arange(converter.width_px),
+                                                               np.arange(converter.height_px)))
+    beam = np.rint((azimuth - config.beam_angles_deg[0]) / config.beam_spacing_deg)
+    same_block = converter.inside[:, 1:] & converter.inside[:, :-1] & (beam[:, 1:] == beam[:, :-1])
+    assert np.mean(fan[:, 1:][same_block] == fan[:, :-1][same_block]) > 0.99
+
+
 def test_power_display_law_matches_its_formula():
     config = dataclasses.replace(ARIS_EXPLORER_3000, display_power=0.5)
     floor = 10 ** (config.display_floor_db / 10)
