@@ -61,7 +61,7 @@ class FanConverter:
             # equal, as in ARIS frames); rows still blend along range.
             beam_coord = np.rint(beam_coord)
             centre_deg = config.beam_angles_deg[0] + beam_coord * config.beam_spacing_deg
-            forward_m = self.config.range_max_m - (rows + 0.5) * self.metres_per_px
+            forward_m = config.range_max_m - (rows + 0.5) * self.metres_per_px
             range_m = np.where(inside, forward_m / np.cos(np.radians(centre_deg)), range_m)
         bin_coord = (range_m - config.range_min_m) / config.range_bin_m - 0.5
         map_x = np.where(inside, beam_coord, _OUTSIDE).astype(np.float32)
