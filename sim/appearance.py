@@ -98,7 +98,8 @@ class SimAppearance:
     """Height of the plate's top above the seafloor."""
     plate_reflectivity: float = 0.2
     """Diffuse backscatter of the plate. The real plate is bright (median level 130) but real objects'
-    bright parts stand about 70 levels (some 7 dB) above it, so it scatters less than the objects."""
+    bright parts stand about 70 levels (some 7 dB) above it; the objects' reflectivities are fitted
+    to the real crops' levels with this plate (`sim.catalogue`)."""
     plate_bounce: float = 0.35
     """Specular (coherent) reflection coefficient of the plate's top for the object-support
     double bounce (intensity; 0 turns the double bounce off on the plate)."""

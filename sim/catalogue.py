@@ -5,11 +5,17 @@ Names are the dataset's folder names. The geometry of each object lives in
 how strongly each object scatters sound and which poses the real data shows it in.
 
 Reflectivity is the relative backscatter of the surface (0..1, the same unit as
-`sonar_render.SonarConfig`'s intensity). Values follow the acoustic impedance contrast with water:
-metal highest, glass next, rubber with its steel belts, then thin plastics and cartons; the
-sediment of the seafloor is weaker than any object. They are set so that real objects' bright
-parts, some 70 levels (about 7 dB) above the plate they stand on in the real training-sector
-crops, come out alike (the plate is `sim.appearance.SimAppearance.plate_reflectivity`).
+`sonar_render.SonarConfig`'s intensity). The order follows the acoustic impedance contrast with
+water: metal highest, glass next, rubber with its steel belts, then thin plastics and cartons.
+The overall level is fitted to the real training-sector object crops: at twice these values (the
+first release's) the rendered objects' brightest tenth sat above the real one's (mean
+`sim.crop_statistics` ``object_level`` 0.778 against 0.749, contrast 0.393 against 0.337, a crop's
+median standard deviation 44.7 against 38.1 levels) and the bright returns were shallower; one
+half (-3 dB) brings them to 0.701, 0.326 and 40.2. On the real training sectors, the sim-only CNN
+(`agents.experiments.sim_ablation`, 12 draws per object) scored 0.343, 0.332, 0.399 and 0.374 at
+1, 0.6, 0.5 and 0.4 times the first release's values (seed 0), and 0.393 against 0.345 at 0.5 and
+1 (seed 1), so 0.5 was kept (docs/sim2real.md). The plate they stand on is
+`sim.appearance.SimAppearance.plate_reflectivity`; the turntable's own entry below is unused there.
 
 Transmission is the share of the incident intensity that passes one wall of a hollow object, one
 way (so a back wall's echo is weaker by transmission^2 and what lies behind the object by
@@ -93,24 +99,24 @@ class DebrisSpec:
 
 
 CATALOGUE: tuple[DebrisSpec, ...] = (
-    DebrisSpec("brown-glass-bottle", "glass", 0.70, (SIDEWAYS,), 0.35, 0.4, (25.7, 27.5), 0.85),
-    DebrisSpec("can", "aluminium", 0.80, (SIDEWAYS, STANDING), 0.25, 0.65, (24.0, 21.0), 0.5),
-    DebrisSpec("drink-carton", "laminated carton", 0.45, (SIDEWAYS, STANDING), 0.60, 0.20, (26.5, 24.2), 0.6),
-    DebrisSpec("drink-sachet", "plastic foil", 0.50, (SIDEWAYS,), 0.50, 0.20, (21.8, 20.0), 0.6),
-    DebrisSpec("glass-bottle", "glass", 0.70, (SIDEWAYS, STANDING), 0.35, 0.4, (29.2, 31.8), 0.85),
-    DebrisSpec("glass-jar", "glass", 0.70, (SIDEWAYS, STANDING), 0.35, 0.4, (22.7, 22.2), 0.85),
-    DebrisSpec("large-tire", "steel-belted rubber", 0.60, (SIDEWAYS,), 0.0, 0.0, (73.1, 63.6), 0.5),
-    DebrisSpec("metal-bottle", "steel", 0.85, (SIDEWAYS,), 0.0, 0.0, (31.1, 26.3), 0.85),
-    DebrisSpec("metal-box", "steel", 0.85, (STANDING,), 0.0, 0.0, (30.9, 29.8), 0.6),
-    DebrisSpec("plastic-bidon", "HDPE", 0.50, (SIDEWAYS,), 0.60, 0.25, (29.2, 25.6), 0.7),
-    DebrisSpec("plastic-bottle", "PET", 0.50, (SIDEWAYS, STANDING), 0.65, 0.3, (30.8, 29.3), 0.85),
-    DebrisSpec("plastic-pipe", "PVC", 0.55, (SIDEWAYS,), 0.55, 0.3, (35.5, 34.1), 0.85),
-    DebrisSpec("plastic-propeller", "plastic", 0.35, (STANDING,), 0.30, 0.0, (30.4, 29.7), 0.7),
-    DebrisSpec("potion-glass-bottle", "glass", 0.70, (SIDEWAYS,), 0.35, 0.4, (25.6, 25.9), 0.85),
+    DebrisSpec("brown-glass-bottle", "glass", 0.35, (SIDEWAYS,), 0.35, 0.4, (25.7, 27.5), 0.85),
+    DebrisSpec("can", "aluminium", 0.40, (SIDEWAYS, STANDING), 0.25, 0.65, (24.0, 21.0), 0.5),
+    DebrisSpec("drink-carton", "laminated carton", 0.225, (SIDEWAYS, STANDING), 0.60, 0.20, (26.5, 24.2), 0.6),
+    DebrisSpec("drink-sachet", "plastic foil", 0.25, (SIDEWAYS,), 0.50, 0.20, (21.8, 20.0), 0.6),
+    DebrisSpec("glass-bottle", "glass", 0.35, (SIDEWAYS, STANDING), 0.35, 0.4, (29.2, 31.8), 0.85),
+    DebrisSpec("glass-jar", "glass", 0.35, (SIDEWAYS, STANDING), 0.35, 0.4, (22.7, 22.2), 0.85),
+    DebrisSpec("large-tire", "steel-belted rubber", 0.30, (SIDEWAYS,), 0.0, 0.0, (73.1, 63.6), 0.5),
+    DebrisSpec("metal-bottle", "steel", 0.425, (SIDEWAYS,), 0.0, 0.0, (31.1, 26.3), 0.85),
+    DebrisSpec("metal-box", "steel", 0.425, (STANDING,), 0.0, 0.0, (30.9, 29.8), 0.6),
+    DebrisSpec("plastic-bidon", "HDPE", 0.25, (SIDEWAYS,), 0.60, 0.25, (29.2, 25.6), 0.7),
+    DebrisSpec("plastic-bottle", "PET", 0.25, (SIDEWAYS, STANDING), 0.65, 0.3, (30.8, 29.3), 0.85),
+    DebrisSpec("plastic-pipe", "PVC", 0.275, (SIDEWAYS,), 0.55, 0.3, (35.5, 34.1), 0.85),
+    DebrisSpec("plastic-propeller", "plastic", 0.175, (STANDING,), 0.30, 0.0, (30.4, 29.7), 0.7),
+    DebrisSpec("potion-glass-bottle", "glass", 0.35, (SIDEWAYS,), 0.35, 0.4, (25.6, 25.9), 0.85),
     DebrisSpec(PLATFORM_NAME, "aluminium and plastic", 0.60, (STANDING,), 0.0, 0.0, (26.7, 24.6), 0.0),
-    DebrisSpec("small-tire", "rubber", 0.50, (STANDING,), 0.0, 0.0, (29.4, 27.6), 0.5),
-    DebrisSpec("valve", "cast iron", 0.85, (STANDING,), 0.0, 0.0, (37.6, 38.7), 0.4, False),
-    DebrisSpec("wrench", "forged steel", 0.85, (STANDING,), 0.0, 0.0, (38.9, 34.2), 0.3),
+    DebrisSpec("small-tire", "rubber", 0.25, (STANDING,), 0.0, 0.0, (29.4, 27.6), 0.5),
+    DebrisSpec("valve", "cast iron", 0.425, (STANDING,), 0.0, 0.0, (37.6, 38.7), 0.4, False),
+    DebrisSpec("wrench", "forged steel", 0.425, (STANDING,), 0.0, 0.0, (38.9, 34.2), 0.3),
 )
 
 DEBRIS_NAMES: tuple[str, ...] = tuple(spec.name for spec in CATALOGUE)

@@ -15,10 +15,13 @@ from agents.simdata.synthetic import generate
 from models.splits import TRAIN, sector_partition
 from models.turntable import scan_sequences
 from sim.appearance import SimAppearance, load_calibration
+from sim.catalogue import debris_spec
 
 OBJECTS = ("can", "wrench")
-TRUE_REFLECTIVITY = 0.3
-"""The can's reflectivity in the stand-in "real" set (the catalogue's is 0.8)."""
+START_REFLECTIVITY = debris_spec("can").reflectivity
+"""Where the calibration starts: the catalogue's value."""
+TRUE_REFLECTIVITY = START_REFLECTIVITY / 3
+"""The can's reflectivity in the stand-in "real" set, about 5 dB below the catalogue's."""
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +43,7 @@ def _config(**changes) -> CalibrationConfig:
 def test_recovers_a_known_reflectivity(stand_in_real, tmp_path):
     result = calibrate(_config(), stand_in_real, tmp_path / "cal.json", progress=False)
     fitted = load_calibration(tmp_path / "cal.json").object("can").reflectivity
-    assert abs(fitted - TRUE_REFLECTIVITY) < abs(0.8 - TRUE_REFLECTIVITY) / 2
+    assert abs(fitted - TRUE_REFLECTIVITY) < abs(START_REFLECTIVITY - TRUE_REFLECTIVITY) / 2
     assert result["misfit"]["can"]["fitted"] < result["misfit"]["can"]["start"]
     # only the named parameter moved
     start, after = SimAppearance().to_flat(), load_calibration(tmp_path / "cal.json").to_flat()
