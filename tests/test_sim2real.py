@@ -100,6 +100,19 @@ def test_fits_are_keyed_by_the_settings_they_depend_on():
     assert calibrated.uncalibrated_synthetic == QUICK.synthetic
 
 
+def test_an_uncalibrated_run_fits_each_sim_cnn_once(tmp_path):
+    """Uncalibrated, sim_only and sim_only_uncalibrated train on one set with one stopping: run
+    side by side (Ray) both would fit it; the twin must wait and read the fit."""
+    jobs = [(arm, None, seed) for seed in (0, 1) for arm in SIM_ARMS]
+    uncalibrated = Sim2RealExperiment(QUICK, tmp_path, tmp_path / "no-data", tmp_path / "no-sim", progress=False)
+    distinct, twins = uncalibrated._distinct_fits(jobs)
+    assert twins == [("sim_only_uncalibrated", None, 0), ("sim_only_uncalibrated", None, 1)]
+    assert sorted(distinct + twins) == sorted(jobs)
+    calibrated = Sim2RealExperiment(QUICK.with_appearance(SimAppearance().replace_flat({"gain_db": 3.0})),
+                                    tmp_path, tmp_path / "no-data", tmp_path / "no-sim", progress=False)
+    assert calibrated._distinct_fits(jobs) == (jobs, [])
+
+
 def _experiment(tmp_path, real: FrameSet, sim: FrameSet) -> Sim2RealExperiment:
     """An experiment on in-memory frames (no dataset, no rendering): its frame caches filled directly."""
     config = dataclasses.replace(QUICK, epoch_views=32).with_appearance(SimAppearance().replace_flat({"gain_db": 3.0}))

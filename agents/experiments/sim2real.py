@@ -247,6 +247,18 @@ class Sim2RealExperiment:
         write_atomic(record_path, json.dumps(record, indent=2).encode())
         return model, record
 
+    def _distinct_fits(self, sim_jobs: list[tuple]) -> tuple[list[tuple], list[tuple]]:
+        """`sim_jobs` split into one job per distinct fit and the rest, whose fit is one of those
+        (``--calibration none`` makes ``sim_only`` and ``sim_only_uncalibrated`` the same set): run
+        side by side, twins would fit the same CNN twice; run after, they read it from DIR/models."""
+        seen, distinct, twins = set(), [], []
+        for job in sim_jobs:
+            arm, _, seed = job
+            key = (self.arm_synthetic(SIM_ARMS[arm]).config_hash, SIM_ARMS[arm].stopping, seed)
+            (twins if key in seen else distinct).append(job)
+            seen.add(key)
+        return distinct, twins
+
     def run_arm(self, arm: str, k: str | None, seed: int) -> dict:
         path = self.out_dir / "results" / f"{arm}-{k or 'sim'}-seed{seed}.json"
         if path.is_file():
@@ -355,9 +367,10 @@ class Sim2RealExperiment:
         for synthetic in (cfg.synthetic, cfg.uncalibrated_synthetic, cfg.heldout_synthetic):
             self.synthetic(synthetic, executor)
         sim_jobs = [(arm, None, s) for s in range(cfg.seeds) for arm in SIM_ARMS]
-        jobs = [(arm, k, s) for s in range(cfg.seeds) for k in cfg.shots for arm in SHOT_ARMS]
+        distinct, twins = self._distinct_fits(sim_jobs)
+        jobs = twins + [(arm, k, s) for s in range(cfg.seeds) for k in cfg.shots for arm in SHOT_ARMS]
         results = []
-        for batch, desc in ((sim_jobs, "sim2real sim CNNs"), (jobs, "sim2real arms")):
+        for batch, desc in ((distinct, "sim2real sim CNNs"), (jobs, "sim2real arms")):
             results += executor.map(_arm_task, batch, shared=self, desc=desc, unit="fit", progress=self.progress)
         arms: dict = {arm: {k: _mean_std([r["test_accuracy"] for r in results if r["arm"] == arm and r["k"] == k])
                             for k in cfg.shots} for arm in SHOT_ARMS}
