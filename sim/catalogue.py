@@ -12,9 +12,10 @@ first release's) the rendered objects' brightest tenth sat above the real one's 
 `sim.crop_statistics` ``object_level`` 0.778 against 0.749, contrast 0.393 against 0.337, a crop's
 median standard deviation 44.7 against 38.1 levels) and the bright returns were shallower; one
 half (-3 dB) brings them to 0.701, 0.326 and 40.2. On the real training sectors, the sim-only CNN
-(`agents.experiments.sim_ablation`, 12 draws per object) scored 0.343, 0.332, 0.399 and 0.374 at
-1, 0.6, 0.5 and 0.4 times the first release's values (seed 0), and 0.393 against 0.345 at 0.5 and
-1 (seed 1), so 0.5 was kept (docs/sim2real.md). The plate they stand on is
+(`agents.experiments.sim_ablation`, 12 draws per object) scored 0.343, 0.332, 0.399 (0.358 when
+refitted on another machine) and 0.374 at 1, 0.6, 0.5 and 0.4 times the first release's values
+(seed 0), and 0.393 against 0.345 at 0.5 and 1 (seed 1): differences within the fit-to-fit spread,
+so the level is chosen by the statistics and 0.5 is kept (docs/sim2real.md). The plate they stand on is
 `sim.appearance.SimAppearance.plate_reflectivity`; the turntable's own entry below is unused there.
 
 Transmission is the share of the incident intensity that passes one wall of a hollow object, one
