@@ -117,7 +117,8 @@ class SimAppearance:
     catalogue's material values (1) the shells made the sim-only CNN worse on the real training
     sectors (0.301 against 0.316 at 0.5 and 0.334 at 0, 3 seeds, differences within the seeds'
     spread); 0.5 keeps weak back walls and ladders, which real plastic and glass frames show. With
-    today's catalogue and 12 draws per object, 1 scored 0.361 against 0.399 at 0.5 (seed 0)."""
+    the halved catalogue reflectivities and 12 draws per object, 1 scored 0.361 against 0.399 at 0.5
+    (seed 0)."""
     reverberation_gain: float = 1.0
     """Factor on every object's reverberation (0: back walls only, no ladder)."""
     reverberation_echoes: int = 8

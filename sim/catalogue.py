@@ -8,15 +8,13 @@ Reflectivity is the relative backscatter of the surface (0..1, the same unit as
 `sonar_render.SonarConfig`'s intensity). The order follows the acoustic impedance contrast with
 water: metal highest, glass next, rubber with its steel belts, then thin plastics and cartons.
 The overall level is fitted to the real training-sector object crops: at twice these values (the
-first release's) the rendered objects' brightest tenth sat above the real one's (mean
-`sim.crop_statistics` ``object_level`` 0.778 against 0.749, contrast 0.393 against 0.337, a crop's
-median standard deviation 44.7 against 38.1 levels) and the bright returns were shallower; one
-half (-3 dB) brings them to 0.701, 0.326 and 40.2. On the real training sectors, the sim-only CNN
-(`agents.experiments.sim_ablation`, 12 draws per object) scored 0.343, 0.332, 0.399 (0.358 when
-refitted on another machine) and 0.374 at 1, 0.6, 0.5 and 0.4 times the first release's values
-(seed 0), and 0.393 against 0.345 at 0.5 and 1 (seed 1): differences within the fit-to-fit spread,
-so the level is chosen by the statistics and 0.5 is kept (docs/sim2real.md). The plate they stand on is
-`sim.appearance.SimAppearance.plate_reflectivity`; the turntable's own entry below is unused there.
+first release's) rendered objects were brighter and more contrasted than real ones (mean
+`sim.crop_statistics` ``object_level`` 0.786 against 0.745, contrast 0.395 against 0.342, median
+crop standard deviation 44.8 against 38.2 levels); half brings them to 0.709, 0.328 and 40.6.
+The sim-only CNN cannot tell 0.4, 0.5 and 0.6 times the first release's values apart beyond its
+fit-to-fit spread; 0.5 is kept because its statistics sit near the real ones and it scored above
+the first release's values in every fit (docs/sim2real.md). The plate they stand on is
+`sim.appearance.SimAppearance.plate_reflectivity`; the turntable's own entry below is unused.
 
 Transmission is the share of the incident intensity that passes one wall of a hollow object, one
 way (so a back wall's echo is weaker by transmission^2 and what lies behind the object by
