@@ -3,7 +3,9 @@ Radon orientation. The same object serves real turntable frames and rendered son
 
 from __future__ import annotations
 
+import io
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,16 +19,31 @@ from models.orientation import OrientationEstimator
 from models.preprocess import preprocess
 
 
-def _compile_for_one_image(model: SonarCNN) -> torch.jit.ScriptModule:
-    """Trace, freeze and optimise the eval-mode CNN for 1-image CPU inference (folds BatchNorm
-    into the convolutions and uses oneDNN kernels): about 2.3x faster than eager per look."""
+_INPUT = "image"
+"""Name of the ONNX graph's input."""
+
+
+def _one_image_session(model: SonarCNN) -> Callable[[np.ndarray], np.ndarray]:
+    """The eval-mode CNN as an ONNX Runtime session on one thread: a (1, 1, S, S) float32 image to
+    its (1, C) logits. ONNX Runtime folds BatchNorm into the convolutions and runs the whole graph
+    in one call; on the 2-core development machine a look's CNN took 0.65 ms against 1.15 ms for
+    torch's frozen TorchScript graph (``bench perception``)."""
+    import onnxruntime
+
     size = model.config.input_size
-    # torch 2.13 marks TorchScript deprecated in favour of torch.compile, which would need a C
-    # compiler and seconds of start-up per process; TorchScript is kept while torch is pinned.
+    graph = io.BytesIO()
+    # torch 2.13 marks this TorchScript-based exporter deprecated in favour of the torch.export one,
+    # which needs onnxscript; the legacy exporter is kept while torch is pinned.
     with warnings.catch_warnings(), torch.inference_mode():
         warnings.simplefilter("ignore", DeprecationWarning)
-        traced = torch.jit.trace(model.eval(), torch.zeros(1, 1, size, size))
-        return torch.jit.optimize_for_inference(torch.jit.freeze(traced))
+        torch.onnx.export(model.eval(), (torch.zeros(1, 1, size, size),), graph, dynamo=False,
+                          input_names=[_INPUT], output_names=["logits"])
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = 1  # one image: more threads only add synchronisation
+    options.inter_op_num_threads = 1
+    session = onnxruntime.InferenceSession(graph.getvalue(), options, providers=["CPUExecutionProvider"])
+    return lambda image: session.run(None, {_INPUT: image})[0]
+
 
 
 @dataclass(frozen=True)
@@ -47,7 +64,7 @@ class Perception:
         self.heldout_confusion = np.asarray(heldout_confusion, dtype=np.float64)
         self.manifest_hash = manifest_hash
         self.orientation = OrientationEstimator()
-        self._forward = _compile_for_one_image(self.model)
+        self._forward = _one_image_session(self.model)
 
     @classmethod
     def load(cls, checkpoint_path: str | Path) -> "Perception":
@@ -56,9 +73,8 @@ class Perception:
                    checkpoint.heldout_confusion, checkpoint.data_manifest_hash)
 
     def posterior_of_preprocessed(self, image: np.ndarray) -> np.ndarray:
-        with torch.inference_mode():
-            logits = self._forward(torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))[None, None])
-        return softmax(logits.numpy()[0], self.temperature)
+        logits = self._forward(np.ascontiguousarray(image, dtype=np.float32)[None, None])
+        return softmax(logits[0], self.temperature)
 
     def observe(self, image: np.ndarray, rng: np.random.Generator | None = None, perturbed: bool = False) -> Observation:
         """One look. ``perturbed`` applies the GUIDE's occlusion and jitter (needs ``rng``)."""
