@@ -22,6 +22,8 @@ INPUT_SIZE = 64
 """Side of the square image the CNN and the orientation estimator see."""
 
 _CLIP = (-3.0, 10.0)
+_SPREAD_PERCENTILE = 99.0
+"""The spread is this percentile's distance above the median (the background)."""
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
@@ -41,7 +43,25 @@ def preprocess(image: np.ndarray, size: int = INPUT_SIZE) -> np.ndarray:
     if not np.all(np.isfinite(image)):
         raise ValueError("image contains NaN or infinite values")
     resized = cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA)
-    background = np.median(resized)
-    spread = np.percentile(resized, 99) - background
+    background, top = _median_and_percentile(resized, _SPREAD_PERCENTILE)
+    spread = top - background
     scale = spread if spread > 1e-6 else 1.0
     return np.clip((resized - background) / scale * 3.0, *_CLIP).astype(np.float32)
+
+
+def _median_and_percentile(values: np.ndarray, percentile: float) -> tuple[np.floating, np.floating]:
+    """``np.median(values)`` and ``np.percentile(values, percentile)`` (linear interpolation),
+    equal to them bit for bit and in their dtype, from one partial sort: the two numpy calls
+    cost a third of a look's preprocessing in Python overhead alone."""
+    flat = values.ravel()
+    n = flat.size
+    position = (n - 1) * (percentile / 100.0)
+    low = int(np.floor(position))
+    high = min(low + 1, n - 1)
+    middle = ((n - 1) // 2, n // 2)
+    part = np.partition(flat, sorted({*middle, low, high}))
+    median = np.mean(part[list(middle)]) if n % 2 == 0 else part[n // 2]
+    a, b, t = part[low], part[high], float(position - low)
+    # numpy's lerp, in the values' dtype: from the nearer end, so that t = 1 gives b exactly
+    interpolated = b - (b - a) * (1.0 - t) if t >= 0.5 else a + (b - a) * t
+    return median, interpolated

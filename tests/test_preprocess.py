@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from models import augment
-from models.preprocess import INPUT_SIZE, preprocess
+from models.preprocess import INPUT_SIZE, _median_and_percentile, preprocess
 
 
 def test_shape_range_and_background():
@@ -14,6 +14,20 @@ def test_shape_range_and_background():
         assert np.isfinite(x).all()
         assert abs(np.median(x)) < 0.2  # background at 0
         assert x.min() >= -3.0 and x.max() <= 10.0
+
+
+def test_one_partial_sort_gives_numpys_median_and_percentile_exactly():
+    """Bit for bit and dtype for dtype, on odd and even sizes, ties (8-bit levels), both halves of
+    numpy's interpolation and the ends."""
+    rng = np.random.default_rng(4)
+    for trial in range(600):
+        n = int(rng.integers(1, 5000))
+        values = (rng.integers(0, 256, n) if trial % 2 else rng.normal(0.0, 50.0, n)).astype(np.float32)
+        for q in (99.0, 50.0, 37.5, 0.0, 100.0):
+            median, top = _median_and_percentile(values, q)
+            expected_median, expected_top = np.median(values), np.percentile(values, q)
+            assert median == expected_median and median.dtype == expected_median.dtype
+            assert top == expected_top and top.dtype == expected_top.dtype, (n, q)
 
 
 def test_gain_does_not_change_the_output():
