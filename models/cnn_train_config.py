@@ -23,9 +23,12 @@ class CNNTrainConfig:
     """Channels of the first conv block (then 2w, 4w, 4w)."""
     dropout: float = 0.3
     max_epochs: int = 40
-    """Epoch budget of the cosine schedule; early stopping usually ends sooner."""
-    patience: int = 8
-    """Epochs without validation improvement before stopping."""
+    """Epoch budget of the one-cycle schedule."""
+    patience: int | None = None
+    """Epochs without validation improvement before stopping; None runs the whole schedule and
+    keeps the best epoch. Under the one-cycle schedule validation accuracy swings while the
+    learning rate is high, so a short patience stops on a lucky early epoch before the rate comes
+    down (README, Perception)."""
     batch_size: int = 64
     learning_rate: float = 3e-3
     weight_decay: float = 5e-4
@@ -52,5 +55,7 @@ class CNNTrainConfig:
         for name in ("width", "max_epochs", "batch_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.patience is not None and self.patience < 1:
+            raise ValueError(f"patience must be >= 1 or None, got {self.patience}")
         if not 0.0 <= self.weight_average_decay < 1.0:
             raise ValueError(f"weight_average_decay must lie in [0, 1), got {self.weight_average_decay}")

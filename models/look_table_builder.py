@@ -19,7 +19,6 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from models import augment
@@ -30,8 +29,8 @@ from models.orientation import OrientationEstimator
 from models.paths import resolve_data_dir, cnn_checkpoint
 from models.preprocess import preprocess
 from models.splits import TRAIN, crossfit_fold, sector_partition
+from models.train_cnn import predict_logits
 from models.turntable import DatasetError, Task, TurntableDataset, read_gray
-from models.threads import set_torch_threads
 
 DEFAULT_PERTURBED_DRAWS = 8
 DEPLOY_MODES = ("full", "crossfit_adjacent")
@@ -77,7 +76,6 @@ def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draw
     temperature = checkpoint.temperature
     orientation = OrientationEstimator()
     sequences = []
-    set_torch_threads(1)
     for s, (sequence_id, frames) in enumerate(tqdm(dataset.sequences.items(), desc="look table", disable=not progress)):
         azimuth = np.array([f.azimuth_deg for f in frames])
         partition = sector_partition(azimuth)
@@ -100,12 +98,10 @@ def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draw
         if deploy == "crossfit_adjacent" and same_data:
             model_of_frame = np.where(same_data, fold, -1)
         logits = np.zeros((len(frames), draws, len(dataset.class_names)))
-        with torch.inference_mode():
-            for m, model in ((-1, deployed), *enumerate(folds)):
-                sel = np.flatnonzero(model_of_frame == m)
-                if sel.size:
-                    batch = torch.from_numpy(views[sel].reshape(-1, 1, 64, 64))
-                    logits[sel] = model(batch).numpy().reshape(sel.size, draws, -1)
+        for m, model in ((-1, deployed), *enumerate(folds)):
+            sel = np.flatnonzero(model_of_frame == m)
+            if sel.size:
+                logits[sel] = predict_logits(model, views[sel].reshape(-1, 64, 64)).reshape(sel.size, draws, -1)
         orientation_deg = np.array([[orientation(v) for v in per_frame] for per_frame in views])
         sequences.append(SequenceLooks(
             sequence_id=sequence_id, label=dataset.label(frames[0]), azimuth_deg=azimuth, partition=partition,

@@ -1,7 +1,7 @@
 """Training, cross-fitting, calibration and the report of the CNN observation model.
 
 Under the ``sector`` split the training sectors are cross-fitted (models/splits.py): a CNN is
-fitted on each half-sector fold (the cross-fit guard band in the middle of each sector in neither) and predicts the other, which gives (a) early stopping, (b)
+fitted on each half-sector fold (the cross-fit guard band in the middle of each sector in neither) and predicts the other, which gives (a) the best epoch count, (b)
 held-out logits at test-like angular distances for the temperature and the confusion matrix,
 and (c) out-of-fold posteriors for PPO training beliefs (models/look_table_builder.py). The
 deployed CNN is then fitted on all training frames for the mean best epoch count of the folds.
@@ -88,7 +88,13 @@ def _to_tensor(batch: list[np.ndarray]) -> torch.Tensor:
     return torch.from_numpy(np.stack(batch)[:, None])
 
 
-def predict_logits(model: SonarCNN, images: list[np.ndarray], batch_size: int = 256) -> np.ndarray:
+PREDICT_BATCH = 32
+"""Images per forward pass when predicting: a batch's activations stay in the CPU caches (1800
+images took 3.1 s in batches of 32 against 6.1 s in batches of 256 on one thread; the logits are
+the same bit for bit)."""
+
+
+def predict_logits(model: SonarCNN, images: list[np.ndarray] | np.ndarray, batch_size: int = PREDICT_BATCH) -> np.ndarray:
     """Logits for already-preprocessed (64 x 64) images."""
     model.eval()
     out = []
@@ -108,8 +114,9 @@ class FitResult:
 def fit(frames: FrameSet, train_idx: np.ndarray, val_idx: np.ndarray | None, num_classes: int,
         config: CNNTrainConfig, seed: int, epochs: int | None = None, desc: str = "cnn",
         init_state_dict: dict | None = None) -> FitResult:
-    """Train on ``train_idx``; with ``val_idx``, early-stop on validation accuracy (then NLL)
-    and return the best epoch's weights; without, train exactly ``epochs`` epochs.
+    """Train on ``train_idx``; with ``val_idx``, return the weights of the best epoch on
+    validation accuracy (then NLL), stopping early after ``config.patience`` epochs without
+    improvement when it is set; without, train exactly ``epochs`` epochs.
     ``init_state_dict`` starts from given weights (fine-tuning) instead of a fresh init."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -157,7 +164,7 @@ def fit(frames: FrameSet, train_idx: np.ndarray, val_idx: np.ndarray | None, num
                 stale += 1
             bar.set_postfix(val_acc=f"{record['val_accuracy']:.3f}", best=best_epoch)
         history.append(record)
-        if val_idx is not None and stale >= config.patience:
+        if val_idx is not None and config.patience is not None and stale >= config.patience:
             break
     if best_state is not None:
         scored.load_state_dict(best_state)

@@ -1,5 +1,6 @@
-"""`CNNTrainConfig.weight_average_decay`: the fit validates and returns the moving average of the
-weights, not the last raw weights."""
+"""The CNN fit (`models.train_cnn.fit`): `CNNTrainConfig.weight_average_decay` validates and returns
+the moving average of the weights, not the last raw weights; `CNNTrainConfig.patience` stops a fit
+after that many epochs without improvement, and None runs the whole schedule."""
 
 import numpy as np
 import pytest
@@ -9,6 +10,7 @@ from models.cnn import CNNConfig, SonarCNN
 from models.cnn_train_config import CNNTrainConfig
 from models.preprocess import INPUT_SIZE
 from models.splits import crossfit_member, sector_partition
+from models import train_cnn
 from models.train_cnn import FrameSet, fit
 
 
@@ -50,3 +52,27 @@ def test_a_slow_average_stays_at_the_first_step_and_raw_weights_move_on():
 def test_a_decay_outside_zero_to_one_is_refused(decay):
     with pytest.raises(ValueError, match="weight_average_decay"):
         CNNTrainConfig(weight_average_decay=decay)
+
+
+def _epochs_run(patience: int | None, monkeypatch) -> tuple[int, int]:
+    """Epochs run and best epoch of a 6-epoch fit whose validation score never changes."""
+    frames = _squares(per_class=8)
+    monkeypatch.setattr(train_cnn, "predict_logits", lambda model, images: np.zeros((len(images), 2)))
+    config = CNNTrainConfig(width=4, batch_size=8, threads=1, max_epochs=6, patience=patience)
+    everything = np.arange(len(frames.labels))
+    result = fit(frames, everything, everything, 2, config, seed=0)
+    return len(result.history), result.best_epoch
+
+
+def test_patience_stops_after_that_many_epochs_without_improvement(monkeypatch):
+    assert _epochs_run(2, monkeypatch) == (3, 1)  # epoch 1 sets the best; 2 and 3 do not beat it
+
+
+def test_no_patience_runs_the_whole_schedule_and_keeps_the_best_epoch(monkeypatch):
+    assert _epochs_run(None, monkeypatch) == (6, 1)
+
+
+@pytest.mark.parametrize("patience", [0, -3])
+def test_a_patience_below_one_is_refused(patience):
+    with pytest.raises(ValueError, match="patience"):
+        CNNTrainConfig(patience=patience)
