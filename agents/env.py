@@ -37,8 +37,9 @@ class RewardWeights:
     """Weights of the reward terms (units in the env docstring).
 
     ``wrong`` and ``look`` were chosen on training-sector episodes by ``active-fls choose-reward``
-    (agents/training/reward_search.py; grid look 0.003-0.1 x wrong -1, -3, three seeds each): the
-    eligible candidate with the largest frontier D, +0.032 against +0.021 for the earlier -1 and 0.01.
+    (agents/training/reward_search.py; grid look 0.003-0.1 x wrong -1, -3, three seeds each) on
+    the demo's CNN: the eligible candidate with the largest frontier D, +0.019 (look 0.05 gave
+    +0.023 but fell 0.6 points below all_views' accuracy perturbed, outside the 0.5 margin).
     """
 
     correct: float = 1.0
@@ -47,7 +48,7 @@ class RewardWeights:
     """R_class when the declared class is wrong."""
     move_per_m: float = 0.004
     """lambda_1: cost per metre of arc travelled on the viewpoint circle."""
-    look: float = 0.05
+    look: float = 0.03
     """lambda_2: cost of taking one more look."""
     info: float = 0.1
     """w: reward per nat of realised belief-entropy reduction."""
