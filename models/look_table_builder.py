@@ -27,7 +27,7 @@ from models.cnn import CNNCheckpoint
 from models.look_table import LookTable, SequenceLooks
 from models.orientation import OrientationEstimator
 from models.paths import resolve_data_dir, cnn_checkpoint
-from models.preprocess import preprocess
+from models.preprocess import INPUT_SIZE, preprocess
 from models.splits import TRAIN, crossfit_fold, sector_partition
 from models.train_cnn import predict_logits
 from models.turntable import DatasetError, Task, TurntableDataset, read_gray
@@ -81,7 +81,7 @@ def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draw
         partition = sector_partition(azimuth)
         fold = crossfit_fold(azimuth)
         draws = 1 + perturbed_draws + DEFAULT_OCCLUDED_DRAWS
-        views = np.zeros((len(frames), draws, 64, 64), dtype=np.float32)
+        views = np.zeros((len(frames), draws, INPUT_SIZE, INPUT_SIZE), dtype=np.float32)
         for i, frame in enumerate(frames):
             clean = preprocess(read_gray(frame.path))
             rng = np.random.default_rng([PERTURBATION_SEED, s, i])
@@ -101,7 +101,7 @@ def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draw
         for m, model in ((-1, deployed), *enumerate(folds)):
             sel = np.flatnonzero(model_of_frame == m)
             if sel.size:
-                logits[sel] = predict_logits(model, views[sel].reshape(-1, 64, 64)).reshape(sel.size, draws, -1)
+                logits[sel] = predict_logits(model, views[sel].reshape(-1, INPUT_SIZE, INPUT_SIZE)).reshape(sel.size, draws, -1)
         orientation_deg = np.array([[orientation(v) for v in per_frame] for per_frame in views])
         sequences.append(SequenceLooks(
             sequence_id=sequence_id, label=dataset.label(frames[0]), azimuth_deg=azimuth, partition=partition,

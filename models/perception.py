@@ -26,8 +26,8 @@ _INPUT = "image"
 def _one_image_session(model: SonarCNN) -> Callable[[np.ndarray], np.ndarray]:
     """The eval-mode CNN as an ONNX Runtime session on one thread: a (1, 1, S, S) float32 image to
     its (1, C) logits. ONNX Runtime folds BatchNorm into the convolutions and runs the whole graph
-    in one call; on the 2-core development machine a look's CNN took 0.65 ms against 1.15 ms for
-    torch's frozen TorchScript graph (``bench perception``)."""
+    in one call; on the 2-core development machine a look's CNN took 0.64 ms against 1.12 ms for
+    torch's frozen TorchScript graph (``bench perception``, README)."""
     import onnxruntime
 
     size = model.config.input_size
@@ -43,7 +43,6 @@ def _one_image_session(model: SonarCNN) -> Callable[[np.ndarray], np.ndarray]:
     options.inter_op_num_threads = 1
     session = onnxruntime.InferenceSession(graph.getvalue(), options, providers=["CPUExecutionProvider"])
     return lambda image: session.run(None, {_INPUT: image})[0]
-
 
 
 @dataclass(frozen=True)

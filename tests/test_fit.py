@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
+from models import train_cnn
 from models.cnn import CNNConfig, SonarCNN
 from models.cnn_train_config import CNNTrainConfig
 from models.preprocess import INPUT_SIZE
 from models.splits import crossfit_member, sector_partition
-from models import train_cnn
 from models.train_cnn import FrameSet, fit
 
 

@@ -38,9 +38,9 @@ class Sim2RealConfig:
     epoch budget (the one-cycle schedule's length) and its ``patience`` the early stopping's.
     Chosen on the real validation frames alone (docs/sim2real.md): under the one-cycle schedule
     validation accuracy swings until the learning rate has come down, so a patience of 8 (the
-    CNN default then) stopped fits at epochs 23-26 of 40 whose validation accuracy, run on, kept rising to the
-    end (0.70 to 0.81, 0.77 to 0.84), and real_only on every pool frame reached 0.90 at 80 epochs
-    against 0.88 at 40. A patience of 30 outlasts the gaps between improvements seen in those curves."""
+    CNN default then) stopped fits at epochs 23-26 of 40 whose validation accuracy, run on, kept
+    rising to the end (0.70 to 0.81, 0.77 to 0.84), and real_only on every pool frame reached 0.90
+    at 80 epochs against 0.88 at 40. A patience of 30 outlasts the gaps between improvements seen in those curves."""
     epoch_views: int = 1024
     """Training views per epoch at least: a smaller training set is repeated (each repeat freshly
     augmented) to about this many, so that an epoch, the patience and the budget mean a similar
