@@ -70,6 +70,36 @@ def _correlation_length(texture: np.ndarray, axis: int) -> float:
     return total
 
 
+SPECKLE_SIGMA_PX = 6.0
+"""Gaussian width of the local mean `speckle_autocorrelation` removes: wider than
+`TEXTURE_SIGMA_PX`, so the correlation at lags of 3-4 px (a beam and more) stays measurable."""
+GLINT_CLIP_QUANTILE = 0.97
+"""`speckle_autocorrelation` clips a crop's levels at this quantile first: the real plate's few
+bolt glints (blobs several beams wide) would otherwise set its correlation, not the speckle."""
+
+
+def speckle_autocorrelation(image: np.ndarray, max_lag: int = MAX_LAG) -> tuple[np.ndarray, np.ndarray]:
+    """Autocorrelation of the speckle of a crop of one uniform surface (the empty turntable plate)
+    at lags 1..`max_lag` px, along range (rows) and across beams (columns).
+
+    The speckle is the crop's central 60% (no plate edge), clipped at `GLINT_CLIP_QUANTILE`, minus
+    its local mean (Gaussian of `SPECKLE_SIGMA_PX`): what the beam and pulse response set.
+    """
+    crop = _gray(image)
+    rows, cols = crop.shape
+    centre = crop[round(0.2 * rows) : round(0.8 * rows), round(0.2 * cols) : round(0.8 * cols)]
+    if min(centre.shape) <= 2 * max_lag:
+        raise ValueError(f"crop of shape {crop.shape} is too small for lags up to {max_lag} px")
+    centre = np.minimum(centre, np.float32(np.quantile(centre, GLINT_CLIP_QUANTILE)))
+    texture = centre - cv2.GaussianBlur(centre, (0, 0), SPECKLE_SIGMA_PX)
+    variance = float(np.mean(texture * texture))
+    if variance <= 0.0:
+        raise ValueError("crop has no texture (constant levels)")
+    along_range = [float(np.mean(texture[lag:] * texture[:-lag])) / variance for lag in range(1, max_lag + 1)]
+    across_beams = [float(np.mean(texture[:, lag:] * texture[:, :-lag])) / variance for lag in range(1, max_lag + 1)]
+    return np.array(along_range), np.array(across_beams)
+
+
 def crop_statistics(image: np.ndarray) -> dict[str, float]:
     """The statistics (`STATISTICS`) of one 8-bit crop (rows: range, far side first)."""
     crop = _gray(image)

@@ -5,8 +5,12 @@ needs no data.
 
 Real statistics (38 platform crops of the odd sectors): levels inside the plate (eroded mask, away
 from the centre's bolts) median 130, standard deviation 27; the tank floor around it median 64,
-standard deviation 22; intensity autocorrelation of the plate across pixels 0.71 0.43 0.17 at lags
-1-3 and along range 0.38 at lag 1 (object crops of the empty plate).
+standard deviation 22. Speckle autocorrelation of the plate (`sim.crop_statistics.speckle_autocorrelation`
+of the 38 training-sector ``object`` crops of the empty plate; `test_real_plate_speckle_constants`
+recomputes it from the data): along range 0.411 0.105 -0.001 -0.020, across beams 0.741 0.508
+0.290 0.235 at lags 1-4 px. The range point-spread defaults (`SonarConfig.psf_range_bins`,
+`detection_range_bins`) were chosen on it; across beams the real plate also correlates at lags
+no beam response reaches (its own texture), so only lag 1 is held to it there.
 """
 
 from __future__ import annotations
@@ -15,12 +19,15 @@ import cv2
 import numpy as np
 import pytest
 
+from agents.evaluation.realism import read_real_training_crops
+from sim.appearance import SimAppearance
 from sim.catalogue import PLATFORM_NAME
+from sim.crop_statistics import speckle_autocorrelation
 from sim.scene import SceneLabel
-from sim.view_source import turntable_view_source
+from sim.view_source import SimTarget, SimViewSource, turntable_view_source
 
 REAL = {"plate_median": 130, "plate_std": 27.3, "floor_median": 64, "floor_std": 22.2,
-        "acf_across": (0.71, 0.43, 0.17), "acf_range": 0.38}
+        "speckle_along_range": (0.411, 0.105, -0.001, -0.020), "speckle_across_beams": (0.741, 0.508, 0.290, 0.235)}
 
 
 @pytest.fixture(scope="module")
@@ -50,16 +57,31 @@ def test_plate_and_floor_levels_match_the_real_frames(plate_frames):
     assert np.median(plate) - np.median(floor) == pytest.approx(66, abs=12)
 
 
-def test_plate_speckle_is_correlated_like_the_real_sonar(plate_frames):
-    _, frames = plate_frames
-    across, along = [], []
-    for frame in frames:
-        mask = cv2.erode((frame.fan_labels == SceneLabel.TARGET).astype(np.uint8), np.ones((25, 25), np.uint8)) > 0
-        rows, cols = np.nonzero(mask)
-        r, c = int(rows.mean()), int(cols.mean())
-        patch = frame.fan[r - 30 : r + 30, c - 30 : c + 30].astype(np.float64)
-        x = patch - cv2.blur(patch, (15, 15))
-        across.append([np.mean(x[:, k:] * x[:, :-k]) / x.var() for k in (1, 2, 3)])
-        along.append(np.mean(x[1:] * x[:-1]) / x.var())
-    assert np.mean(across, axis=0) == pytest.approx(REAL["acf_across"], abs=0.07)
-    assert np.mean(along) == pytest.approx(REAL["acf_range"], abs=0.08)
+def _plate_speckle(source: SimViewSource, distance_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mean speckle autocorrelation (along range, across beams) of 24 crops of the empty plate."""
+    target = SimTarget(PLATFORM_NAME, distance_m=distance_m)
+    pairs = [speckle_autocorrelation(source.view(target, 17.0 * k, np.random.default_rng(k)).image) for k in range(24)]
+    return tuple(np.mean([pair[axis] for pair in pairs], axis=0) for axis in (0, 1))
+
+
+def test_plate_speckle_is_correlated_like_the_real_sonar():
+    along, across = _plate_speckle(*turntable_view_source())
+    # The correlation length along range (lags 1-2 summed: 0.516 real) and the first lag across beams.
+    assert along[:2].sum() == pytest.approx(sum(REAL["speckle_along_range"][:2]), abs=0.05)
+    assert across[0] == pytest.approx(REAL["speckle_across_beams"][0], abs=0.05)
+
+
+def test_the_first_release_range_response_fails_the_real_speckle():
+    # 0.3 / 0.6 range bins (pulse / detection): speckle too short along range (about 0.40 against 0.52).
+    old = SimAppearance(psf_range_bins=0.3, detection_range_bins=0.6)
+    along, _ = _plate_speckle(*turntable_view_source(old))
+    assert sum(REAL["speckle_along_range"][:2]) - along[:2].sum() > 0.08
+
+
+def test_real_plate_speckle_constants(real_data_dir):
+    crops = read_real_training_crops(real_data_dir, [PLATFORM_NAME])
+    assert len(crops.images) == 38
+    pairs = [speckle_autocorrelation(image) for image in crops.images]
+    along, across = (np.mean([pair[axis] for pair in pairs], axis=0) for axis in (0, 1))
+    assert along == pytest.approx(REAL["speckle_along_range"], abs=5e-4)
+    assert across == pytest.approx(REAL["speckle_across_beams"], abs=5e-4)
