@@ -87,22 +87,23 @@ class SonarConfig:
     steady part (glints), convolved with the beam and pulse point-spread function, then detected
     (|.|^2): speckle correlated across beams and range like the real sonar's, Rician where glints
     dominate. ``incoherent``: the mean intensity times an independent Gamma(looks) draw per cell."""
-    psf_range_bins: float = 0.4
+    psf_range_bins: float = 0.3
     """Coherent model: standard deviation of the Gaussian pulse response along range (complex
-    amplitude, in range bins); 0 leaves range samples uncorrelated. This and `detection_range_bins`
-    (0.3 and 0.6 in the first release) were chosen on the speckle of the real empty plate
+    amplitude, in range bins); 0 leaves range samples uncorrelated. The real empty plate's speckle
     (`sim.crop_statistics.speckle_autocorrelation` of its training-sector crops,
-    `tests/test_sim_texture.py`): summed over lags 1-2 px along range 0.52 real, 0.40 with 0.3 / 0.6,
-    0.53 with 0.4 / 0.7; the object crops' range correlation (`realism`) moves towards the real one
-    too."""
+    `tests/test_sim_texture.py`) is longer along range than this and `detection_range_bins` give
+    (summed over lags 1-2 px: 0.52 real, 0.40 here) and is matched by 0.4 and 0.7 bins (0.53), which
+    also bring the object crops' range correlation (`realism`) nearer the real one; but the sim-only
+    CNN trained with them scored lower on the real training sectors at both seeds tried (0.384 and
+    0.361 against 0.408 and 0.397), so the defaults stay (the shipped calibration fits its own)."""
     psf_beams: float = 0.6
     """Coherent model: standard deviation of the Gaussian main lobe across beams (complex amplitude,
     in beams); 0 leaves beams uncorrelated (side lobes aside). The real plate correlates further
     across beams than this gives (0.29 against 0.17 at 3 px), but it also correlates at 6 px, where
     no beam's response reaches: the plate's own slowly varying texture, which the rendered plate
     lacks. 0.7 matched the plate and overshot the object crops' correlation across beams
-    (`realism`), so 0.6 stays."""
-    detection_range_bins: float = 0.7
+    (`realism`)."""
+    detection_range_bins: float = 0.6
     """Coherent model: standard deviation (range bins) of a Gaussian smoothing of the detected
     intensity along range (the receiver's video bandwidth, the averaging of raw samples into range
     bins); it lowers the speckle contrast like averaging looks. 0 turns it off."""
