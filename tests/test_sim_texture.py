@@ -90,3 +90,16 @@ def test_real_plate_speckle_constants(real_data_dir):
     along, across = (np.mean([pair[axis] for pair in pairs], axis=0) for axis in (0, 1))
     assert along == pytest.approx(REAL["speckle_along_range"], abs=5e-4)
     assert across == pytest.approx(REAL["speckle_across_beams"], abs=5e-4)
+
+
+def test_speckle_autocorrelation_of_independent_pixels_is_near_zero_and_bad_crops_are_refused():
+    noise = np.random.default_rng(0).integers(40, 200, size=(120, 120), dtype=np.uint8)
+    along, across = speckle_autocorrelation(noise)
+    # A 6 px local mean makes independent pixels correlate by about -1/(4 pi 6^2) at short lags.
+    assert np.all(np.abs(along) < 0.03) and np.all(np.abs(across) < 0.03)
+    with pytest.raises(ValueError, match="too small"):
+        speckle_autocorrelation(noise[:12, :12])
+    with pytest.raises(ValueError, match="no texture"):
+        speckle_autocorrelation(np.full((40, 40), 90, dtype=np.uint8))
+    with pytest.raises(ValueError, match="8-bit"):
+        speckle_autocorrelation(noise.astype(np.float32))
