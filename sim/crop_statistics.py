@@ -58,16 +58,21 @@ def _gray(image: np.ndarray) -> np.ndarray:
     return image.astype(np.float32) / 255.0
 
 
-def _correlation_length(texture: np.ndarray, axis: int) -> float:
+def _autocorrelation(texture: np.ndarray, axis: int, max_lag: int = MAX_LAG) -> list[float]:
+    """Autocorrelation of a zero-mean texture along `axis` at lags 1..`max_lag` (zeros if it is flat)."""
     variance = float(np.mean(texture * texture))
     if variance <= 0.0:
-        return 0.0
-    total = 0.0
-    for lag in range(1, MAX_LAG + 1):
+        return [0.0] * max_lag
+    correlations = []
+    for lag in range(1, max_lag + 1):
         a = np.take(texture, range(lag, texture.shape[axis]), axis=axis)
         b = np.take(texture, range(0, texture.shape[axis] - lag), axis=axis)
-        total += float(np.mean(a * b)) / variance
-    return total
+        correlations.append(float(np.mean(a * b)) / variance)
+    return correlations
+
+
+def _correlation_length(texture: np.ndarray, axis: int) -> float:
+    return sum(_autocorrelation(texture, axis))
 
 
 SPECKLE_SIGMA_PX = 6.0
@@ -92,12 +97,9 @@ def speckle_autocorrelation(image: np.ndarray, max_lag: int = MAX_LAG) -> tuple[
         raise ValueError(f"crop of shape {crop.shape} is too small for lags up to {max_lag} px")
     centre = np.minimum(centre, np.float32(np.quantile(centre, GLINT_CLIP_QUANTILE)))
     texture = centre - cv2.GaussianBlur(centre, (0, 0), SPECKLE_SIGMA_PX)
-    variance = float(np.mean(texture * texture))
-    if variance <= 0.0:
+    if not np.any(texture):
         raise ValueError("crop has no texture (constant levels)")
-    along_range = [float(np.mean(texture[lag:] * texture[:-lag])) / variance for lag in range(1, max_lag + 1)]
-    across_beams = [float(np.mean(texture[:, lag:] * texture[:, :-lag])) / variance for lag in range(1, max_lag + 1)]
-    return np.array(along_range), np.array(across_beams)
+    return np.array(_autocorrelation(texture, 0, max_lag)), np.array(_autocorrelation(texture, 1, max_lag))
 
 
 def crop_statistics(image: np.ndarray) -> dict[str, float]:

@@ -58,11 +58,16 @@ def test_plate_and_floor_levels_match_the_real_frames(plate_frames):
     assert np.median(plate) - np.median(floor) == pytest.approx(66, abs=12)
 
 
-def _plate_speckle(source: SimViewSource, distance_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Mean speckle autocorrelation (along range, across beams) of 24 crops of the empty plate."""
-    target = SimTarget(PLATFORM_NAME, distance_m=distance_m)
-    pairs = [speckle_autocorrelation(source.view(target, 17.0 * k, np.random.default_rng(k)).image) for k in range(24)]
+def _mean_speckle(images) -> tuple[np.ndarray, np.ndarray]:
+    """Mean speckle autocorrelation (along range, across beams) over crops."""
+    pairs = [speckle_autocorrelation(image) for image in images]
     return tuple(np.mean([pair[axis] for pair in pairs], axis=0) for axis in (0, 1))
+
+
+def _plate_speckle(source: SimViewSource, distance_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The same over 24 rendered crops of the empty plate."""
+    target = SimTarget(PLATFORM_NAME, distance_m=distance_m)
+    return _mean_speckle(source.view(target, 17.0 * k, np.random.default_rng(k)).image for k in range(24))
 
 
 FITTED_RANGE_RESPONSE = {"psf_range_bins": 0.4, "detection_range_bins": 0.7}
@@ -86,8 +91,7 @@ def test_the_default_range_response_gives_shorter_speckle_than_the_real_sonar():
 def test_real_plate_speckle_constants(real_data_dir):
     crops = read_real_training_crops(real_data_dir, [PLATFORM_NAME])
     assert len(crops.images) == 38
-    pairs = [speckle_autocorrelation(image) for image in crops.images]
-    along, across = (np.mean([pair[axis] for pair in pairs], axis=0) for axis in (0, 1))
+    along, across = _mean_speckle(crops.images)
     assert along == pytest.approx(REAL["speckle_along_range"], abs=5e-4)
     assert across == pytest.approx(REAL["speckle_across_beams"], abs=5e-4)
 

@@ -29,9 +29,9 @@ class Randomisation:
     """Downward tilt of the sonar head. The real frames pin it only loosely: the square plate's range
     extent is 0.74 of its width (about 42 deg if the fan's pixels are square), while the real lying
     objects' short shadows match renders at about 60 deg. Drawing 30-60 instead of 32-46 scored the
-    12-draw sim-only CNN 0.408 against 0.358 on the real training sectors at seed 0 (same machine,
-    paired) and 0.397 against 0.393 at seed 1 (that baseline from another machine); test sectors
-    0.400 and 0.387 against 0.372 and 0.362 (docs/sim2real.md)."""
+    12-draw sim-only CNN 0.408, 0.397 and 0.399 on the real training sectors at seeds 0-2, against
+    0.358, 0.393 (that baseline from another machine) and 0.362; test sectors 0.400, 0.387 and 0.396
+    against 0.372, 0.362 and 0.363 (docs/sim2real.md)."""
     gain_db: tuple[float, float] = (-3.0, 3.0)
     """Receiver gain change: shifts the 8-bit display window."""
     noise_factor: tuple[float, float] = (0.3, 3.0)
