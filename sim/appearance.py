@@ -100,6 +100,14 @@ class SimAppearance:
     """Diffuse backscatter of the plate. The real plate is bright (median level 130) but real objects'
     bright parts stand about 70 levels (some 7 dB) above it; the objects' reflectivities are fitted
     to the real crops' levels with this plate (`sim.catalogue`)."""
+    plate_texture_db: float = 0.0
+    """Standard deviation (dB) of the plate's slow reflectivity texture (`sim.surface_texture`; 0: a
+    uniform plate). 2.5 dB with a 2.5 cm correlation length reproduces the real empty plate's
+    slow variance (`tests/test_plate_texture.py`), but the 12-draw sim-only CNN scored 0.357 and
+    0.310 with it on the real training sectors (seeds 0, 1), against 0.408 and 0.397 uniform
+    (docs/sim2real.md), so it is off by default."""
+    plate_texture_length_m: float = 0.025
+    """Correlation length of that texture."""
     plate_bounce: float = 0.35
     """Specular (coherent) reflection coefficient of the plate's top for the object-support
     double bounce (intensity; 0 turns the double bounce off on the plate)."""
@@ -265,6 +273,8 @@ PARAMETER_BOUNDS: dict[str, tuple[float, float]] = {
     "plate_side_m": (0.2, 1.0),
     "plate_top_m": (0.005, 0.3),
     "plate_reflectivity": (0.02, 1.0),
+    "plate_texture_db": (0.0, 10.0),
+    "plate_texture_length_m": (0.005, 0.2),
     "plate_bounce": (0.0, 1.0),
     "seafloor_reflectivity": (0.005, 1.0),
     "seafloor_bounce": (0.0, 1.0),

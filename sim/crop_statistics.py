@@ -83,6 +83,17 @@ GLINT_CLIP_QUANTILE = 0.97
 bolt glints (blobs several beams wide) would otherwise set its correlation, not the speckle."""
 
 
+def _clipped_centre(image: np.ndarray, min_side: int) -> np.ndarray:
+    """The central 60% of a crop of one surface (no edge), clipped at `GLINT_CLIP_QUANTILE`; at
+    least `min_side` px a side."""
+    crop = _gray(image)
+    rows, cols = crop.shape
+    centre = crop[round(0.2 * rows) : round(0.8 * rows), round(0.2 * cols) : round(0.8 * cols)]
+    if min(centre.shape) < min_side:
+        raise ValueError(f"crop of shape {crop.shape} is too small: its centre must be {min_side} px a side")
+    return np.minimum(centre, np.float32(np.quantile(centre, GLINT_CLIP_QUANTILE)))
+
+
 def speckle_autocorrelation(image: np.ndarray, max_lag: int = MAX_LAG) -> tuple[np.ndarray, np.ndarray]:
     """Autocorrelation of the speckle of a crop of one uniform surface (the empty turntable plate)
     at lags 1..`max_lag` px, along range (rows) and across beams (columns).
@@ -90,17 +101,29 @@ def speckle_autocorrelation(image: np.ndarray, max_lag: int = MAX_LAG) -> tuple[
     The speckle is the crop's central 60% (no plate edge), clipped at `GLINT_CLIP_QUANTILE`, minus
     its local mean (Gaussian of `SPECKLE_SIGMA_PX`): what the beam and pulse response set.
     """
-    crop = _gray(image)
-    rows, cols = crop.shape
-    centre = crop[round(0.2 * rows) : round(0.8 * rows), round(0.2 * cols) : round(0.8 * cols)]
-    if min(centre.shape) <= 2 * max_lag:
-        raise ValueError(f"crop of shape {crop.shape} is too small for lags up to {max_lag} px")
-    centre = np.minimum(centre, np.float32(np.quantile(centre, GLINT_CLIP_QUANTILE)))
+    centre = _clipped_centre(image, min_side=2 * max_lag + 1)
     texture = centre - cv2.GaussianBlur(centre, (0, 0), SPECKLE_SIGMA_PX)
     if not np.any(texture):
         raise ValueError("crop has no texture (constant levels)")
     return np.array(_autocorrelation(texture, 0, max_lag)), np.array(_autocorrelation(texture, 1, max_lag))
 
+
+
+SLOW_SIGMA_PX = 4.0
+"""Gaussian width of the local mean whose variance `slow_variance_share` measures: beyond what the
+beam and pulse response correlate (lags of 1-3 px)."""
+
+
+def slow_variance_share(image: np.ndarray) -> float:
+    """Share of the variance of a crop of one uniform surface that lies in its local mean (Gaussian
+    of `SLOW_SIGMA_PX`), from the same central 60% clipped at `GLINT_CLIP_QUANTILE` as
+    `speckle_autocorrelation`: small for speckle alone, more where the surface has a texture."""
+    centre = _clipped_centre(image, min_side=2)
+    variance = float(centre.var())
+    if variance <= 0.0:
+        raise ValueError("crop has no texture (constant levels)")
+    slow = cv2.GaussianBlur(centre, (0, 0), SLOW_SIGMA_PX)
+    return float(np.mean((slow - centre.mean()) ** 2)) / variance
 
 def crop_statistics(image: np.ndarray) -> dict[str, float]:
     """The statistics (`STATISTICS`) of one 8-bit crop (rows: range, far side first)."""

@@ -43,9 +43,11 @@ from sim.catalogue import PLATFORM_NAME, STANDING, debris_spec
 from sim.multipath import bounce_paths, bounce_radius_m, merge_paths, shell_paths
 from sim.physics import SCENE_PATH, SONAR_GEOM_GROUP, FlsPhysics
 from sim.raycast import SonarRayCaster
+from sim.surface_texture import plate_texture, texture_at
 from sonar_render import (
     FanConverter,
     ImageBox,
+    RayHits,
     SonarConfig,
     fan_converter,
     form_polar_image,
@@ -102,6 +104,8 @@ class _TargetModel:
     """The support's specular reflection coefficient (double bounce)."""
     target_radius_m: float
     """Half the diagonal of the target's horizontal bounding box (either pose)."""
+    plate_texture: np.ndarray | None
+    """The plate's reflectivity texture (`sim.surface_texture.plate_texture`), or None (off, or no plate)."""
 
 
 class _OnDemandFanLabels:
@@ -246,9 +250,12 @@ class SonarScene:
             for pose in debris_spec(object_name).real_poses + (STANDING,):
                 low, high = physics.debris_world_bounds(object_name, physics.debris_orientation(object_name, 0.0, pose))
                 radius = max(radius, 0.5 * float(np.hypot(high[0] - low[0], high[1] - low[1])))
+            has_plate = PLATFORM_NAME in names
+            texture = (plate_texture(look.plate_side_m, look.plate_texture_length_m, look.plate_texture_db)
+                       if has_plate and look.plate_texture_db > 0 else None)
             self._models[key] = _TargetModel(physics, caster, reflectivity, labels, specular, is_target, transmission,
                                              reverberation, int(support_geom), int(support_body), float(bounce),
-                                             radius)
+                                             radius, texture)
         return self._models[key]
 
     def sample_layout(self, rng: np.random.Generator) -> TargetLayout:
@@ -373,6 +380,8 @@ class SonarScene:
         target = self.target_model(object_name, on_platform)
         rotation = target.physics.sonar_rotation
         hits = target.caster.cast(target.physics.sonar_position, rotation, rng)
+        if target.plate_texture is not None:
+            hits = self._textured(target, hits)
         geom_labels = target.geom_labels
         paths = self.echo_paths(target, object_name, hits, rotation)
         polar = form_polar_image(self.config, hits, target.geom_reflectivity, geom_labels, rng,
@@ -400,6 +409,19 @@ class SonarScene:
             meta=meta,
             fan_converter=self.fan,
         )
+
+    def _textured(self, target: _TargetModel, hits: RayHits) -> RayHits:
+        """`hits` with the plate texture's factor on every ray that hit the plate."""
+        physics = target.physics
+        geom = physics.plate_geom_id
+        on_plate = np.flatnonzero(hits.geom_id == geom)
+        factor = np.ones(hits.num_rays, dtype=np.float32)
+        if on_plate.size:
+            points = target.caster.origin + target.caster.world_directions[on_plate] * hits.distance_m[on_plate, None]
+            # World to the plate geom's frame: its axes are the rows of xmat's transpose.
+            local = (points - physics.data.geom_xpos[geom]) @ physics.data.geom_xmat[geom].reshape(3, 3)
+            factor[on_plate] = texture_at(target.plate_texture, self.appearance.plate_side_m, local[:, :2])
+        return dataclasses.replace(hits, reflectivity_factor=factor)
 
     def echo_paths(self, target: _TargetModel, object_name: str, hits, rotation: np.ndarray) -> list:
         """The secondary echoes of a look (thin shells, the double bounce), from its first hits."""

@@ -15,6 +15,7 @@ Model terms, in the order they act (each with its `SonarConfig` parameters):
    echo (arriving along one direction, leaving towards the sensor along another: the double
    bounce) the diffuse cosine is the geometric mean of the two and ``s`` is the angle between the
    normal and their bisector; monostatic, both reduce to ``i``. ``path_gain`` is 1 for a first hit.
+   A first hit's reflectivity is the surface's times ``RayHits.reflectivity_factor`` (a texture).
 
 2. Footprint. A ray stands for a small cone, and on a surface seen at incidence ``i`` that cone's
    footprint spans ``r * (d_el |n.t_el| + d_az |n.t_az|) / cos(i)`` metres of range. Its energy is
@@ -526,8 +527,11 @@ def _primary_echoes(
     np.minimum(cos_incidence, np.float32(1.0), out=cos_incidence)
     footprint_bins = _footprint_bins(config, r, cos_incidence, elevation_slope, azimuth_slope)
     lobe_shape = _lobe(config, cos_incidence)
+    weight = tables.weight
+    if hits.reflectivity_factor is not None:
+        weight = weight * hits.reflectivity_factor.astype(np.float32)
     return _finish_echoes(config, tables, surfaces, r, geom, cos_incidence, lobe_shape, footprint_bins,
-                          tables.weight, tables.beam, None, outside, want_steady)
+                          weight, tables.beam, None, outside, want_steady)
 
 
 def _dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -20,11 +20,14 @@ class RayHits:
                 out of the surface (towards the sensor for a surface that faces it).
     geom_id:    (num_rays,) int, id of the surface hit (an index into the caller's per-surface
                 reflectivity and label tables); negative where the ray hit nothing.
+    reflectivity_factor: (num_rays,) float >= 0 or None, factor on the hit surface's reflectivity
+                where it varies over the surface (a texture); None: 1 for every ray.
     """
 
     distance_m: np.ndarray
     normal: np.ndarray
     geom_id: np.ndarray
+    reflectivity_factor: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         num_rays = self.distance_m.shape[0]
@@ -34,6 +37,12 @@ class RayHits:
             raise ValueError(f"RayHits.normal must have shape ({num_rays}, 3), got {self.normal.shape}")
         if self.geom_id.shape != (num_rays,):
             raise ValueError(f"RayHits.geom_id must have shape ({num_rays},), got {self.geom_id.shape}")
+        factor = self.reflectivity_factor
+        if factor is not None:
+            if factor.shape != (num_rays,):
+                raise ValueError(f"RayHits.reflectivity_factor must have shape ({num_rays},), got {factor.shape}")
+            if not (np.all(np.isfinite(factor)) and np.all(factor >= 0)):
+                raise ValueError("RayHits.reflectivity_factor must be finite and >= 0")
 
     @property
     def num_rays(self) -> int:
