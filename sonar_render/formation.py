@@ -318,7 +318,7 @@ def form_polar_image(
             echo_quanta = cv2.add(echo_quanta, more)
         labels = _dominant_labels(label_values, class_quanta, echo_quanta, _SIGNAL_EPSILON / quantum)
         echo = cv2.addWeighted(echo_quanta, quantum, echo_quanta, 0.0, 0.0)
-        steady = cv2.addWeighted(steady_quanta, quantum, steady_quanta, 0.0, 0.0)
+        steady = None if steady_quanta is None else cv2.addWeighted(steady_quanta, quantum, steady_quanta, 0.0, 0.0)
 
     if config.speckle_model == "coherent":
         intensity = _coherent_image(config, rng, echo, steady, noise, shape)
@@ -357,7 +357,8 @@ def _accumulate_echo(
     config: SonarConfig, hits: RayHits, paths: tuple[EchoPaths, ...], surfaces: _SurfaceTables
 ) -> tuple[tuple[int, ...], list[np.ndarray], np.ndarray, float] | None:
     """Echo per label class and the steady (glint) part as (labels, [range-major float32 images in
-    quanta], steady image in quanta, quantum), or None when nothing returns."""
+    quanta], steady image in quanta or None where no echo has one, quantum), or None when nothing
+    returns."""
     if not surfaces.label_values:
         return None
     tables = _ray_tables(config)
@@ -413,11 +414,10 @@ def _accumulate_echo(
     )
     stride = num_bins + 1
     class_quanta = [running[k * stride : k * stride + num_bins] for k in range(num_classes)]
+    steady_quanta = None
     if glint_keys:
         steady_quanta = np.bincount(np.concatenate(glint_keys), np.concatenate(glint_weights) * quanta_per_unit,
                                     minlength=num_bins * num_beams).astype(np.float32).reshape(num_bins, num_beams)
-    else:
-        steady_quanta = np.zeros((num_bins, num_beams), dtype=np.float32)
     return surfaces.label_values, class_quanta, steady_quanta, 1.0 / quanta_per_unit
 
 
@@ -662,11 +662,15 @@ def _rayleigh_phasor(rng: np.random.Generator, minus_log_u: np.ndarray, phase: n
     shape = minus_log_u.shape
     count = shape[0] * shape[1]
     halves = rng.bit_generator.random_raw((count + 1) // 2).view(np.uint16)
-    cv2.add(halves[:count].reshape(shape), 0.5, dst=minus_log_u, dtype=cv2.CV_32F)
+    # numpy's mixed-type ufuncs run these passes faster than cv2's scalar arithmetic; k + 1/2 is
+    # exact in float32, and the phase is the float32 rounding of the float64 product, as cv2 has it.
+    np.add(halves[:count].reshape(shape), np.float32(0.5), out=minus_log_u)
     cv2.log(minus_log_u, dst=minus_log_u)
-    cv2.subtract(_PHASOR_BITS * math.log(2.0), minus_log_u, dst=minus_log_u)  # -ln((k + 1/2) / 2^16)
-    cv2.add(halves[count : 2 * count].reshape(shape), 0.5, dst=phase, dtype=cv2.CV_32F)
-    cv2.multiply(phase, 2.0 * math.pi / 2**_PHASOR_BITS, dst=phase)
+    np.subtract(np.float32(_PHASOR_BITS * math.log(2.0)), minus_log_u, out=minus_log_u)  # -ln((k + 1/2) / 2^16)
+    phase64 = _scratch("phasor_phase64", shape, np.float64)
+    np.add(halves[count : 2 * count].reshape(shape), 0.5, out=phase64)
+    np.multiply(phase64, 2.0 * math.pi / 2**_PHASOR_BITS, out=phase64)
+    np.copyto(phase, phase64, casting="same_kind")
 
 
 _PHASOR_BITS = 16
@@ -693,14 +697,16 @@ def _coherent_image(
         diffuse = np.full(shape, noise, dtype=np.float32)
         steady = None
     else:
-        diffuse = cv2.subtract(echo, steady)
+        # No steady part (None) is a steady part of zeros, without the passes over them.
+        diffuse = echo.copy() if steady is None else cv2.subtract(echo, steady)
         np.maximum(diffuse, np.float32(0.0), out=diffuse)  # float32 rounding of a glint-only cell
         if tables.coherent_sidelobes is not None:
             # Side lobes: the main lobe keeps its share; the leakage is diffuse (it carries speckle).
             share = np.float32(tables.main_lobe_share)
             leaked = cv2.filter2D(echo, cv2.CV_32F, tables.coherent_sidelobes, borderType=cv2.BORDER_CONSTANT)
             diffuse *= share
-            steady = steady * share
+            if steady is not None:
+                steady = steady * share
             diffuse += leaked
         if config.sidelobe_floor_db is not None:
             row_sum = cv2.reduce(echo, 1, cv2.REDUCE_SUM)
@@ -729,8 +735,8 @@ def _coherent_image(
     real_blurred = _scratch("coherent_re_psf", shape, np.float32)
     imaginary_blurred = _scratch("coherent_im_psf", shape, np.float32)
     look = _scratch("coherent_look", shape, np.float32)
-    intensity = np.zeros(shape, dtype=np.float32)
-    for _ in range(looks):
+    intensity = np.empty(shape, dtype=np.float32)
+    for index in range(looks):
         _rayleigh_phasor(rng, magnitude, phase)  # magnitude holds -ln U, U uniform on (0, 1]
         cv2.multiply(magnitude, diffuse, dst=magnitude)
         cv2.sqrt(magnitude, dst=magnitude)
@@ -743,8 +749,11 @@ def _coherent_image(
                                  borderType=_BORDER)
         else:
             re, im = real, imaginary
-        cv2.multiply(re, re, dst=look)
-        cv2.add(intensity, look, dst=intensity)
+        if index == 0:
+            cv2.multiply(re, re, dst=intensity)  # 0 + re^2, exactly
+        else:
+            cv2.multiply(re, re, dst=look)
+            cv2.add(intensity, look, dst=intensity)
         cv2.multiply(im, im, dst=look)
         cv2.add(intensity, look, dst=intensity)
     if looks > 1:
