@@ -133,10 +133,10 @@ def bounce_paths(
     local = offset @ rotation
     bearing = math.degrees(math.atan2(-local[1], local[0]))
     half_width = math.degrees(math.asin(min(1.0, half_extent_m / max(math.hypot(local[0], local[1]), 1e-9))))
-    first_beam = int(np.clip(np.floor((bearing - half_width + 0.5 * config.azimuth_fov_deg) / config.beam_spacing_deg),
-                             0, config.num_beams))
-    stop_beam = int(np.clip(np.ceil((bearing + half_width + 0.5 * config.azimuth_fov_deg) / config.beam_spacing_deg) + 1,
-                            0, config.num_beams))
+    first_beam = min(max(math.floor((bearing - half_width + 0.5 * config.azimuth_fov_deg) / config.beam_spacing_deg),
+                         0), config.num_beams)
+    stop_beam = min(max(math.ceil((bearing + half_width + 0.5 * config.azimuth_fov_deg) / config.beam_spacing_deg) + 1,
+                        0), config.num_beams)
     per_beam = config.rays_per_beam * config.elevation_rays
     window = slice(first_beam * per_beam, stop_beam * per_beam)
     band = distance[window] - centre_range

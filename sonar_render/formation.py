@@ -383,31 +383,40 @@ def _accumulate_echo(
         return None
     quanta_per_unit = 2.0 ** math.floor(_EXACT_SUM_BITS - math.log2(total))
     num_classes = len(surfaces.label_values)
-    keys, weights = [], []
+    # Keys and weights go straight into the arrays bincount reads (intp keys, float64 weights), per
+    # set +quanta at each echo's first bin, then -quanta past its last.
+    count = sum(e.energy.size for e in sets)
+    keys = np.empty(2 * count, dtype=np.intp)
+    weights = np.empty(2 * count)
     glint_keys, glint_weights = [], []
+    start = 0
     for e in sets:
+        size = e.energy.size
+        first_keys, stop_keys = keys[start : start + size], keys[start + size : start + 2 * size]
+        column = e.beam + e.slot_offset
+        np.multiply(e.first_bin, num_beams, out=first_keys)
+        first_keys += column
+        np.multiply(e.stop_bin, num_beams, out=stop_keys)
+        stop_keys += column
         quanta = e.energy
         quanta *= np.float32(quanta_per_unit)  # times a power of two: exact
         np.rint(quanta, out=quanta)
-        first_key = e.first_bin * num_beams
-        first_key += e.beam
-        stop_key = (e.stop_bin - e.first_bin) * num_beams
-        stop_key += first_key
-        keys += [first_key + e.slot_offset, stop_key + e.slot_offset]
-        weights += [quanta, -quanta]
+        weights[start : start + size] = quanta
+        np.negative(quanta, out=weights[start + size : start + 2 * size])
+        start += 2 * size
         if want_steady and e.steady is not None and e.steady[0].size:
             # Glints are few and cover a bin or two each: spread each over its footprint directly.
             glints, glint = e.steady
             spans = (e.stop_bin[glints] - e.first_bin[glints]).astype(np.int64)
             keep = spans > 0
             glints, glint, spans = glints[keep], glint[keep], spans[keep]
-            starts = np.repeat(first_key[glints].astype(np.int64), spans)
+            starts = np.repeat((e.first_bin[glints] * num_beams + e.beam[glints]).astype(np.int64), spans)
             steps = np.arange(int(spans.sum()), dtype=np.int64) - np.repeat(np.cumsum(spans) - spans, spans)
             glint_keys.append(starts + steps * num_beams)
             glint_weights.append(np.repeat(glint, spans))
 
     rows = num_classes * (num_bins + 1)
-    difference = np.bincount(np.concatenate(keys), np.concatenate(weights), minlength=rows * num_beams)
+    difference = np.bincount(keys, weights, minlength=rows * num_beams)
     sums = cv2.integral(difference.reshape(rows, num_beams), sum=_scratch("sums", (rows + 1, num_beams + 1), np.float64))
     running = cv2.subtract(
         sums[1:, 1:], sums[1:, :-1], dst=_scratch("running", (rows, num_beams), np.float32), dtype=cv2.CV_32F
