@@ -58,15 +58,16 @@ def shell_paths(
     rotation: sensor-to-world rotation of the look (normals go back into the sensor frame).
     """
     config: SonarConfig = caster.config
-    transmission = np.take(geom_transmission, hits.geom_id)
-    rays = np.flatnonzero(transmission > 0)  # id -1 reads 0; the caster's cutoff is the window's end
+    # Per ray only whether it enters a shell (a byte table), then the transmissions of the few that
+    # do. Id -1 reads the last entry, 0; the caster's cutoff is the window's end.
+    rays = np.flatnonzero(np.take(geom_transmission > 0, hits.geom_id))
     if rays.size == 0:
         return []
     origin = caster.origin.copy()
     directions = caster.world_directions[rays]
     entry = hits.distance_m[rays]
     geoms = hits.geom_id[rays]
-    t = transmission[rays]
+    t = np.take(geom_transmission, geoms)
 
     exit_m, exit_normal = exit_distance(caster.model, caster.data, geoms, origin, directions, entry)
     ok = np.flatnonzero(np.isfinite(exit_m))
@@ -82,12 +83,14 @@ def shell_paths(
         lobe = square_on**config.specular_exponent
         ringing = np.flatnonzero((rho > 0) & (lobe > _RINGING_THRESHOLD))
         if ringing.size:
-            separation = exit_m[ok][ringing] - entry[ok][ringing]
+            # Every echo of the ladder shares its rays, normals and geoms: gathered once.
+            ring_rays, ring_geoms, ring_exit = rays[ok][ringing], geoms[ok][ringing], exit_m[ok][ringing]
+            ring_inner, ring_rho = inner[ringing], rho[ringing]
+            separation = ring_exit - entry[ok][ringing]
             base = two_way[ringing] * lobe[ringing]
             for k in range(1, reverberation_echoes + 1):
-                gain = base * rho[ringing] ** k
-                parts.append((rays[ok][ringing], exit_m[ok][ringing] + k * separation, inner[ringing],
-                              geoms[ok][ringing], gain))
+                gain = base * ring_rho**k
+                parts.append((ring_rays, ring_exit + k * separation, ring_inner, ring_geoms, gain))
 
     distance, geom, normal = caster.cast_subset(rays, origin, directions, target_body_id, config.range_max_m)
     behind = np.flatnonzero((geom >= 0) & (distance > 0))

@@ -482,7 +482,8 @@ def _finish_echoes(
     base *= np.take(tables.gain, centre_bin)
     if path_gain is not None:
         base *= path_gain
-    base /= footprint_bins
+    # In float32: the correctly rounded quotient, as the float64 one rounded to float32 is (53 >= 2 * 24 + 2).
+    base /= footprint_bins.astype(np.float32)
     if outside is not None:
         np.copyto(base, np.float32(0.0), where=outside)
     if isinstance(specular, np.ndarray):
@@ -572,24 +573,25 @@ def _path_echoes(
     else:
         incident = np.asarray(paths.incident, dtype=np.float32)[keep]
         scattered = np.asarray(paths.scattered, dtype=np.float32)[keep]
-        cos_in = np.clip(-_dots(normal, incident), _MIN_COS_INCIDENCE, 1.0).astype(np.float32)
-        cos_out = np.clip(_dots(normal, scattered), _MIN_COS_INCIDENCE, 1.0).astype(np.float32)
+        # float32 throughout (the dots of float32 vectors, clipped to float32 bounds): no casts needed.
+        cos_in = np.clip(-_dots(normal, incident), _MIN_COS_INCIDENCE, 1.0)
+        cos_out = np.clip(_dots(normal, scattered), _MIN_COS_INCIDENCE, 1.0)
         # Bistatic Lambert (the geometric mean of the two cosines: cos i when they coincide) and the
         # specular lobe about the bisector of the two directions.
         diffuse = np.sqrt(cos_in * cos_out)
         half = scattered - incident
         half /= np.maximum(np.linalg.norm(half, axis=1, keepdims=True), np.float32(1e-12))
-        half_cos = np.clip(_dots(normal, half), _MIN_COS_INCIDENCE, 1.0).astype(np.float32)
+        half_cos = np.clip(_dots(normal, half), _MIN_COS_INCIDENCE, 1.0)
         cos_incidence = cos_in
     footprint_bins = _footprint_bins(config, r, np.maximum(cos_incidence, np.float32(_MIN_COS_INCIDENCE)),
-                                     elevation_slope.astype(np.float32), azimuth_slope.astype(np.float32))
+                                     elevation_slope, azimuth_slope)
     if paths.extent_m is not None:
         extent_bins = np.ceil(np.asarray(paths.extent_m, dtype=np.float32)[keep] / np.float32(config.range_bin_m))
         footprint_bins = np.maximum(footprint_bins, extent_bins.astype(np.int32))
-    lobe_shape = _lobe(config, half_cos.astype(np.float32))
+    lobe_shape = _lobe(config, half_cos)
     beam = tables.beam[ray] if paths.beam is None else np.asarray(paths.beam, dtype=np.int32)[keep]
     path_gain = np.asarray(paths.path_gain, dtype=np.float32)[keep]
-    return _finish_echoes(config, tables, surfaces, r, geom, diffuse.astype(np.float32), lobe_shape,
+    return _finish_echoes(config, tables, surfaces, r, geom, diffuse, lobe_shape,
                           footprint_bins, tables.weight[ray], beam, path_gain, None, want_steady)
 
 
@@ -706,9 +708,11 @@ def _coherent_image(
         diffuse = np.full(shape, noise, dtype=np.float32)
         steady = None
     else:
-        # No steady part (None) is a steady part of zeros, without the passes over them.
-        diffuse = echo.copy() if steady is None else cv2.subtract(echo, steady)
-        np.maximum(diffuse, np.float32(0.0), out=diffuse)  # float32 rounding of a glint-only cell
+        if steady is None:  # a steady part of zeros, without the passes over them
+            diffuse = np.maximum(echo, np.float32(0.0))
+        else:
+            diffuse = cv2.subtract(echo, steady)
+            np.maximum(diffuse, np.float32(0.0), out=diffuse)  # float32 rounding of a glint-only cell
         if tables.coherent_sidelobes is not None:
             # Side lobes: the main lobe keeps its share; the leakage is diffuse (it carries speckle).
             share = np.float32(tables.main_lobe_share)
