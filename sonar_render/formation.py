@@ -713,16 +713,22 @@ def _coherent_image(
         else:
             diffuse = cv2.subtract(echo, steady)
             np.maximum(diffuse, np.float32(0.0), out=diffuse)  # float32 rounding of a glint-only cell
+        if tables.coherent_sidelobes is not None or config.sidelobe_floor_db is not None:
+            row_sum = cv2.reduce(echo, 1, cv2.REDUCE_SUM)  # zero exactly on the rows no echo reaches
         if tables.coherent_sidelobes is not None:
             # Side lobes: the main lobe keeps its share; the leakage is diffuse (it carries speckle).
             share = np.float32(tables.main_lobe_share)
-            leaked = cv2.filter2D(echo, cv2.CV_32F, tables.coherent_sidelobes, borderType=cv2.BORDER_CONSTANT)
             diffuse *= share
             if steady is not None:
                 steady = steady * share
-            diffuse += leaked
+            # The leakage runs along rows, so rows without echo leak nothing: only the band from the
+            # first row with echo to the last is filtered (the same sums, cell for cell).
+            rows = np.flatnonzero(row_sum)
+            if rows.size:
+                band = slice(rows[0], rows[-1] + 1)
+                diffuse[band] += cv2.filter2D(echo[band], cv2.CV_32F, tables.coherent_sidelobes,
+                                              borderType=cv2.BORDER_CONSTANT)
         if config.sidelobe_floor_db is not None:
-            row_sum = cv2.reduce(echo, 1, cv2.REDUCE_SUM)
             diffuse += row_sum * np.float32(10.0 ** (config.sidelobe_floor_db / 10.0))
         diffuse = cv2.add(diffuse, noise) if noise > 0 else diffuse
     beam_kernel, range_kernel = tables.psf_beam_kernel, tables.psf_range_kernel
