@@ -25,6 +25,10 @@ SONAR_GEOM_GROUP = 4
 
 _SIDEWAYS_ROLL_DEG = 90.0
 
+_BOX_CORNERS = np.array([[sx, sy, sz] for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)], dtype=float)
+"""The eight corners of the unit box, as fractions of a box's extent (placement reads them every look)."""
+_BOX_CORNERS.flags.writeable = False
+
 PLATE_GEOM_NAME = "platform_plate"
 """The turntable's plate geom: the support objects rest on."""
 
@@ -185,8 +189,7 @@ class FlsPhysics:
     def debris_world_bounds(self, name: str, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of the object's body-frame box rotated by `quat`, relative to the body origin."""
         low, high = self._standing_bounds[name]
-        signs = np.array([[sx, sy, sz] for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)], dtype=float)
-        corners = (low + signs * (high - low)) @ quat_to_matrix(quat).T
+        corners = (low + _BOX_CORNERS * (high - low)) @ quat_to_matrix(quat).T
         return corners.min(axis=0), corners.max(axis=0)
 
     def place_debris(self, name: str, xy_m: np.ndarray, yaw_deg: float, pose: str, support_height_m: float) -> None:

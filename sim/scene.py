@@ -385,7 +385,7 @@ class SonarScene:
         target_box = label_box(polar.labels, SceneLabel.TARGET)
         meta.update(
             target_range_m=[float(target_ranges.min()), float(target_ranges.max())] if target_ranges.size else None,
-            target_box_polar=dict(vars(target_box)) if target_box else None,  # four ints: no deep copy (asdict)
+            target_box_polar=dict(vars(target_box)) if target_box else None,  # not asdict's deep copy
             label_names=dict(_LABEL_NAMES),
             config=dict(self._config_meta),
         )

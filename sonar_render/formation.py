@@ -66,8 +66,9 @@ Labels: each cell gets the label of whichever label class put the most echo ener
 (0 where no echo arrives), a per-bin ground truth of what the image shows (before the blur).
 
 Speed: per-ray arithmetic is float32 on tables precomputed per configuration (`_ray_tables`) and
-per surface table (`_surface_tables`); per-cell work is a handful of OpenCV passes into per-thread
-scratch buffers. Nothing here calls BLAS, so numpy's thread pool never spins beside the ray caster.
+per surface table (`_surface_tables`); per-cell work is a handful of OpenCV and numpy passes into
+per-thread scratch buffers. Nothing here calls BLAS, so numpy's thread pool never spins beside the
+ray caster.
 """
 
 from __future__ import annotations
@@ -355,7 +356,7 @@ class _Echoes:
 
 def _accumulate_echo(
     config: SonarConfig, hits: RayHits, paths: tuple[EchoPaths, ...], surfaces: _SurfaceTables
-) -> tuple[tuple[int, ...], list[np.ndarray], np.ndarray, float] | None:
+) -> tuple[tuple[int, ...], list[np.ndarray], np.ndarray | None, float] | None:
     """Echo per label class and the steady (glint) part as (labels, [range-major float32 images in
     quanta], steady image in quanta or None where no echo has one, quantum), or None when nothing
     returns."""
@@ -482,7 +483,7 @@ def _finish_echoes(
     base *= np.take(tables.gain, centre_bin)
     if path_gain is not None:
         base *= path_gain
-    # In float32: the correctly rounded quotient, as the float64 one rounded to float32 is (53 >= 2 * 24 + 2).
+    # A float32 division: the same correctly rounded quotient as float64's rounded to float32 (53 >= 2 * 24 + 2).
     base /= footprint_bins.astype(np.float32)
     if outside is not None:
         np.copyto(base, np.float32(0.0), where=outside)
