@@ -67,8 +67,9 @@ Labels: each cell gets the label of whichever label class put the most echo ener
 (0 where no echo arrives), a per-bin ground truth of what the image shows (before the blur).
 
 Speed: per-ray arithmetic is float32 on tables precomputed per configuration (`_ray_tables`) and
-per surface table (`_surface_tables`); per-cell work is a handful of OpenCV passes into per-thread
-scratch buffers. Nothing here calls BLAS, so numpy's thread pool never spins beside the ray caster.
+per surface table (`_surface_tables`); per-cell work is a handful of OpenCV and numpy passes into
+per-thread scratch buffers. Nothing here calls BLAS, so numpy's thread pool never spins beside the
+ray caster.
 """
 
 from __future__ import annotations
@@ -319,7 +320,7 @@ def form_polar_image(
             echo_quanta = cv2.add(echo_quanta, more)
         labels = _dominant_labels(label_values, class_quanta, echo_quanta, _SIGNAL_EPSILON / quantum)
         echo = cv2.addWeighted(echo_quanta, quantum, echo_quanta, 0.0, 0.0)
-        steady = cv2.addWeighted(steady_quanta, quantum, steady_quanta, 0.0, 0.0)
+        steady = None if steady_quanta is None else cv2.addWeighted(steady_quanta, quantum, steady_quanta, 0.0, 0.0)
 
     if config.speckle_model == "coherent":
         intensity = _coherent_image(config, rng, echo, steady, noise, shape)
@@ -356,9 +357,10 @@ class _Echoes:
 
 def _accumulate_echo(
     config: SonarConfig, hits: RayHits, paths: tuple[EchoPaths, ...], surfaces: _SurfaceTables
-) -> tuple[tuple[int, ...], list[np.ndarray], np.ndarray, float] | None:
+) -> tuple[tuple[int, ...], list[np.ndarray], np.ndarray | None, float] | None:
     """Echo per label class and the steady (glint) part as (labels, [range-major float32 images in
-    quanta], steady image in quanta, quantum), or None when nothing returns."""
+    quanta], steady image in quanta or None where no echo has one, quantum), or None when nothing
+    returns."""
     if not surfaces.label_values:
         return None
     tables = _ray_tables(config)
@@ -383,42 +385,50 @@ def _accumulate_echo(
         return None
     quanta_per_unit = 2.0 ** math.floor(_EXACT_SUM_BITS - math.log2(total))
     num_classes = len(surfaces.label_values)
-    keys, weights = [], []
+    # Keys and weights go straight into the arrays bincount reads (intp keys, float64 weights), per
+    # set +quanta at each echo's first bin, then -quanta past its last.
+    count = sum(e.energy.size for e in sets)
+    keys = np.empty(2 * count, dtype=np.intp)
+    weights = np.empty(2 * count)
     glint_keys, glint_weights = [], []
+    start = 0
     for e in sets:
+        size = e.energy.size
+        first_keys, stop_keys = keys[start : start + size], keys[start + size : start + 2 * size]
+        column = e.beam + e.slot_offset
+        np.multiply(e.first_bin, num_beams, out=first_keys)
+        first_keys += column
+        np.multiply(e.stop_bin, num_beams, out=stop_keys)
+        stop_keys += column
         quanta = e.energy
         quanta *= np.float32(quanta_per_unit)  # times a power of two: exact
         np.rint(quanta, out=quanta)
-        first_key = e.first_bin * num_beams
-        first_key += e.beam
-        stop_key = (e.stop_bin - e.first_bin) * num_beams
-        stop_key += first_key
-        keys += [first_key + e.slot_offset, stop_key + e.slot_offset]
-        weights += [quanta, -quanta]
+        weights[start : start + size] = quanta
+        np.negative(quanta, out=weights[start + size : start + 2 * size])
+        start += 2 * size
         if want_steady and e.steady is not None and e.steady[0].size:
             # Glints are few and cover a bin or two each: spread each over its footprint directly.
             glints, glint = e.steady
             spans = (e.stop_bin[glints] - e.first_bin[glints]).astype(np.int64)
             keep = spans > 0
             glints, glint, spans = glints[keep], glint[keep], spans[keep]
-            starts = np.repeat(first_key[glints].astype(np.int64), spans)
+            starts = np.repeat((e.first_bin[glints] * num_beams + e.beam[glints]).astype(np.int64), spans)
             steps = np.arange(int(spans.sum()), dtype=np.int64) - np.repeat(np.cumsum(spans) - spans, spans)
             glint_keys.append(starts + steps * num_beams)
             glint_weights.append(np.repeat(glint, spans))
 
     rows = num_classes * (num_bins + 1)
-    difference = np.bincount(np.concatenate(keys), np.concatenate(weights), minlength=rows * num_beams)
+    difference = np.bincount(keys, weights, minlength=rows * num_beams)
     sums = cv2.integral(difference.reshape(rows, num_beams), sum=_scratch("sums", (rows + 1, num_beams + 1), np.float64))
     running = cv2.subtract(
         sums[1:, 1:], sums[1:, :-1], dst=_scratch("running", (rows, num_beams), np.float32), dtype=cv2.CV_32F
     )
     stride = num_bins + 1
     class_quanta = [running[k * stride : k * stride + num_bins] for k in range(num_classes)]
+    steady_quanta = None
     if glint_keys:
         steady_quanta = np.bincount(np.concatenate(glint_keys), np.concatenate(glint_weights) * quanta_per_unit,
                                     minlength=num_bins * num_beams).astype(np.float32).reshape(num_bins, num_beams)
-    else:
-        steady_quanta = np.zeros((num_bins, num_beams), dtype=np.float32)
     return surfaces.label_values, class_quanta, steady_quanta, 1.0 / quanta_per_unit
 
 
@@ -474,7 +484,8 @@ def _finish_echoes(
     base *= np.take(tables.gain, centre_bin)
     if path_gain is not None:
         base *= path_gain
-    base /= footprint_bins
+    # A float32 division: the same correctly rounded quotient as float64's rounded to float32 (53 >= 2 * 24 + 2).
+    base /= footprint_bins.astype(np.float32)
     if outside is not None:
         np.copyto(base, np.float32(0.0), where=outside)
     if isinstance(specular, np.ndarray):
@@ -567,24 +578,25 @@ def _path_echoes(
     else:
         incident = np.asarray(paths.incident, dtype=np.float32)[keep]
         scattered = np.asarray(paths.scattered, dtype=np.float32)[keep]
-        cos_in = np.clip(-_dots(normal, incident), _MIN_COS_INCIDENCE, 1.0).astype(np.float32)
-        cos_out = np.clip(_dots(normal, scattered), _MIN_COS_INCIDENCE, 1.0).astype(np.float32)
+        # float32 throughout (the dots of float32 vectors, clipped to float32 bounds): no casts needed.
+        cos_in = np.clip(-_dots(normal, incident), _MIN_COS_INCIDENCE, 1.0)
+        cos_out = np.clip(_dots(normal, scattered), _MIN_COS_INCIDENCE, 1.0)
         # Bistatic Lambert (the geometric mean of the two cosines: cos i when they coincide) and the
         # specular lobe about the bisector of the two directions.
         diffuse = np.sqrt(cos_in * cos_out)
         half = scattered - incident
         half /= np.maximum(np.linalg.norm(half, axis=1, keepdims=True), np.float32(1e-12))
-        half_cos = np.clip(_dots(normal, half), _MIN_COS_INCIDENCE, 1.0).astype(np.float32)
+        half_cos = np.clip(_dots(normal, half), _MIN_COS_INCIDENCE, 1.0)
         cos_incidence = cos_in
     footprint_bins = _footprint_bins(config, r, np.maximum(cos_incidence, np.float32(_MIN_COS_INCIDENCE)),
-                                     elevation_slope.astype(np.float32), azimuth_slope.astype(np.float32))
+                                     elevation_slope, azimuth_slope)
     if paths.extent_m is not None:
         extent_bins = np.ceil(np.asarray(paths.extent_m, dtype=np.float32)[keep] / np.float32(config.range_bin_m))
         footprint_bins = np.maximum(footprint_bins, extent_bins.astype(np.int32))
-    lobe_shape = _lobe(config, half_cos.astype(np.float32))
+    lobe_shape = _lobe(config, half_cos)
     beam = tables.beam[ray] if paths.beam is None else np.asarray(paths.beam, dtype=np.int32)[keep]
     path_gain = np.asarray(paths.path_gain, dtype=np.float32)[keep]
-    return _finish_echoes(config, tables, surfaces, r, geom, diffuse.astype(np.float32), lobe_shape,
+    return _finish_echoes(config, tables, surfaces, r, geom, diffuse, lobe_shape,
                           footprint_bins, tables.weight[ray], beam, path_gain, None, want_steady)
 
 
@@ -666,11 +678,15 @@ def _rayleigh_phasor(rng: np.random.Generator, minus_log_u: np.ndarray, phase: n
     shape = minus_log_u.shape
     count = shape[0] * shape[1]
     halves = rng.bit_generator.random_raw((count + 1) // 2).view(np.uint16)
-    cv2.add(halves[:count].reshape(shape), 0.5, dst=minus_log_u, dtype=cv2.CV_32F)
+    # numpy's mixed-type ufuncs run these passes faster than cv2's scalar arithmetic; k + 1/2 is
+    # exact in float32, and the phase is the float32 rounding of the float64 product, as cv2 has it.
+    np.add(halves[:count].reshape(shape), np.float32(0.5), out=minus_log_u)
     cv2.log(minus_log_u, dst=minus_log_u)
-    cv2.subtract(_PHASOR_BITS * math.log(2.0), minus_log_u, dst=minus_log_u)  # -ln((k + 1/2) / 2^16)
-    cv2.add(halves[count : 2 * count].reshape(shape), 0.5, dst=phase, dtype=cv2.CV_32F)
-    cv2.multiply(phase, 2.0 * math.pi / 2**_PHASOR_BITS, dst=phase)
+    np.subtract(np.float32(_PHASOR_BITS * math.log(2.0)), minus_log_u, out=minus_log_u)  # -ln((k + 1/2) / 2^16)
+    phase64 = _scratch("phasor_phase64", shape, np.float64)
+    np.add(halves[count : 2 * count].reshape(shape), 0.5, out=phase64)
+    np.multiply(phase64, 2.0 * math.pi / 2**_PHASOR_BITS, out=phase64)
+    np.copyto(phase, phase64, casting="same_kind")
 
 
 _PHASOR_BITS = 16
@@ -697,17 +713,27 @@ def _coherent_image(
         diffuse = np.full(shape, noise, dtype=np.float32)
         steady = None
     else:
-        diffuse = cv2.subtract(echo, steady)
-        np.maximum(diffuse, np.float32(0.0), out=diffuse)  # float32 rounding of a glint-only cell
+        if steady is None:  # a steady part of zeros, without the passes over them
+            diffuse = np.maximum(echo, np.float32(0.0))
+        else:
+            diffuse = cv2.subtract(echo, steady)
+            np.maximum(diffuse, np.float32(0.0), out=diffuse)  # float32 rounding of a glint-only cell
+        if tables.coherent_sidelobes is not None or config.sidelobe_floor_db is not None:
+            row_sum = cv2.reduce(echo, 1, cv2.REDUCE_SUM)  # zero exactly on the rows no echo reaches
         if tables.coherent_sidelobes is not None:
             # Side lobes: the main lobe keeps its share; the leakage is diffuse (it carries speckle).
             share = np.float32(tables.main_lobe_share)
-            leaked = cv2.filter2D(echo, cv2.CV_32F, tables.coherent_sidelobes, borderType=cv2.BORDER_CONSTANT)
             diffuse *= share
-            steady = steady * share
-            diffuse += leaked
+            if steady is not None:
+                steady = steady * share
+            # The leakage runs along rows, so rows without echo leak nothing: only the band from the
+            # first row with echo to the last is filtered (the same sums, cell for cell).
+            rows = np.flatnonzero(row_sum)
+            if rows.size:
+                band = slice(rows[0], rows[-1] + 1)
+                diffuse[band] += cv2.filter2D(echo[band], cv2.CV_32F, tables.coherent_sidelobes,
+                                              borderType=cv2.BORDER_CONSTANT)
         if config.sidelobe_floor_db is not None:
-            row_sum = cv2.reduce(echo, 1, cv2.REDUCE_SUM)
             diffuse += row_sum * np.float32(10.0 ** (config.sidelobe_floor_db / 10.0))
         diffuse = cv2.add(diffuse, noise) if noise > 0 else diffuse
     beam_kernel, range_kernel = tables.psf_beam_kernel, tables.psf_range_kernel
@@ -733,8 +759,8 @@ def _coherent_image(
     real_blurred = _scratch("coherent_re_psf", shape, np.float32)
     imaginary_blurred = _scratch("coherent_im_psf", shape, np.float32)
     look = _scratch("coherent_look", shape, np.float32)
-    intensity = np.zeros(shape, dtype=np.float32)
-    for _ in range(looks):
+    intensity = np.empty(shape, dtype=np.float32)
+    for index in range(looks):
         _rayleigh_phasor(rng, magnitude, phase)  # magnitude holds -ln U, U uniform on (0, 1]
         cv2.multiply(magnitude, diffuse, dst=magnitude)
         cv2.sqrt(magnitude, dst=magnitude)
@@ -747,8 +773,11 @@ def _coherent_image(
                                  borderType=_BORDER)
         else:
             re, im = real, imaginary
-        cv2.multiply(re, re, dst=look)
-        cv2.add(intensity, look, dst=intensity)
+        if index == 0:
+            cv2.multiply(re, re, dst=intensity)  # 0 + re^2, exactly
+        else:
+            cv2.multiply(re, re, dst=look)
+            cv2.add(intensity, look, dst=intensity)
         cv2.multiply(im, im, dst=look)
         cv2.add(intensity, look, dst=intensity)
     if looks > 1:
