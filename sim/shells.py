@@ -17,78 +17,86 @@ import numpy as np
 
 _EPS = 1e-12
 
+_SPHERE, _ELLIPSOID, _BOX, _CYLINDER, _CAPSULE = (int(kind) for kind in (
+    mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_ELLIPSOID, mujoco.mjtGeom.mjGEOM_BOX,
+    mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_CAPSULE))
+"""The primitive types as ints (comparing a geom's type with the enum's members costs a call each)."""
+
+# The helpers below take the rays' common local origin p as one (1, 3) row and broadcast it against
+# the (n, 3) directions w; they run under exit_distance's errstate (divisions by zero are expected).
+# Entries are found from exits: p + t w enters where the reversed ray p + s (-w) leaves, at t = -s
+# (the same values, as rounding commutes with negation; only a zero entry may change sign, which
+# no comparison sees).
+
 
 def _sphere_exit(p: np.ndarray, w: np.ndarray, radius: np.ndarray) -> np.ndarray:
     """Larger root of |p + t w|^2 = radius^2 per row (NaN where the ray misses)."""
+    p = np.broadcast_to(p, w.shape)
     a = np.einsum("ij,ij->i", w, w)
     b = np.einsum("ij,ij->i", p, w)
     c = np.einsum("ij,ij->i", p, p) - radius**2
     disc = b * b - a * c
-    with np.errstate(invalid="ignore"):
-        return np.where(disc >= 0, (-b + np.sqrt(np.maximum(disc, 0.0))) / np.maximum(a, _EPS), np.nan)
+    return np.where(disc >= 0, (-b + np.sqrt(np.maximum(disc, 0.0))) / np.maximum(a, _EPS), np.nan)
 
 
-def _slab(p: np.ndarray, w: np.ndarray, half: float) -> tuple[np.ndarray, np.ndarray]:
-    """Entry and exit t of the slab |p + t w| <= half (infinite where w = 0 and inside)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t1 = (-half - p) / w
-        t2 = (half - p) / w
-    low, high = np.minimum(t1, t2), np.maximum(t1, t2)
+def _slab_exit(p: np.ndarray, w: np.ndarray, half: float | np.ndarray) -> np.ndarray:
+    """Exit t of the slab |p + t w| <= half (where w = 0: inf inside, -inf outside), elementwise
+    (a box's three slabs in one call)."""
+    high = np.maximum((-half - p) / w, (half - p) / w)
     flat = np.abs(w) < _EPS
-    inside = np.abs(p) <= half
-    low = np.where(flat, np.where(inside, -np.inf, np.inf), low)
-    high = np.where(flat, np.where(inside, np.inf, -np.inf), high)
-    return low, high
+    if not flat.any():
+        return high
+    return np.where(flat, np.where(np.abs(p) <= half, np.inf, -np.inf), high)
 
 
-def _disc_interval(p: np.ndarray, w: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Entry and exit t of the infinite cylinder x^2 + y^2 <= radius^2 (axis z)."""
+def _disc_exit(p: np.ndarray, w: np.ndarray, radius: float) -> np.ndarray:
+    """Exit t of the infinite cylinder x^2 + y^2 <= radius^2 (axis z)."""
     a = w[:, 0] ** 2 + w[:, 1] ** 2
     b = p[:, 0] * w[:, 0] + p[:, 1] * w[:, 1]
     c = p[:, 0] ** 2 + p[:, 1] ** 2 - radius**2
     disc = b * b - a * c
+    high = np.where(disc >= 0, (-b + np.sqrt(np.maximum(disc, 0.0))) / a, -np.inf)
     parallel = a < _EPS
-    root = np.sqrt(np.maximum(disc, 0.0))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        low = np.where(disc >= 0, (-b - root) / a, np.inf)
-        high = np.where(disc >= 0, (-b + root) / a, -np.inf)
-    low = np.where(parallel, np.where(c <= 0, -np.inf, np.inf), low)
-    high = np.where(parallel, np.where(c <= 0, np.inf, -np.inf), high)
-    return low, high
+    if not parallel.any():
+        return high
+    return np.where(parallel, np.where(c <= 0, np.inf, -np.inf), high)
 
 
 def _local_exit(geom_type: int, size: np.ndarray, p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Exit t and outward local normal of rays p + t w (local frame) through one primitive."""
-    count = p.shape[0]
-    normal = np.full((count, 3), np.nan)
-    if geom_type == mujoco.mjtGeom.mjGEOM_SPHERE:
+    count = w.shape[0]
+    if geom_type == _SPHERE:
         t = _sphere_exit(p, w, size[0])
         normal = (p + t[:, None] * w) / size[0]
-    elif geom_type == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
+    elif geom_type == _ELLIPSOID:
         scale = size[:3]
         t = _sphere_exit(p / scale, w / scale, 1.0)
         normal = (p + t[:, None] * w) / scale**2
-    elif geom_type == mujoco.mjtGeom.mjGEOM_BOX:
-        highs = np.stack([_slab(p[:, k], w[:, k], size[k])[1] for k in range(3)], axis=1)
+    elif geom_type == _BOX:
+        highs = _slab_exit(p, w, size[:3])
+        rows = np.arange(count)
         axis = np.argmin(highs, axis=1)
-        t = highs[np.arange(count), axis]
+        t = highs[rows, axis]
         normal = np.zeros((count, 3))
-        normal[np.arange(count), axis] = np.sign(w[np.arange(count), axis])
-    elif geom_type == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        normal[rows, axis] = np.sign(w[rows, axis])
+    elif geom_type == _CYLINDER:
         radius, half = size[0], size[1]
-        _, radial = _disc_interval(p, w, radius)
-        _, axial = _slab(p[:, 2], w[:, 2], half)
+        radial = _disc_exit(p, w, radius)
+        axial = _slab_exit(p[:, 2], w[:, 2], half)
         t = np.minimum(radial, axial)
-        point = p + np.where(np.isfinite(t), t, 0.0)[:, None] * w
-        normal = np.where((radial <= axial)[:, None],
-                          np.stack([point[:, 0], point[:, 1], np.zeros(count)], axis=1) / radius,
-                          np.stack([np.zeros(count), np.zeros(count), np.sign(w[:, 2])], axis=1))
-    elif geom_type == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        # Through the side wall: the exit point's radial direction; through an end cap: the axis.
+        side = radial <= axial
+        point = p[:, :2] + np.where(np.isfinite(t), t, 0.0)[:, None] * w[:, :2]
+        normal = np.zeros((count, 3))
+        np.divide(point, radius, out=normal[:, :2], where=side[:, None])
+        np.sign(w[:, 2], out=normal[:, 2], where=~side)
+    elif geom_type == _CAPSULE:
         # A capsule is the union of its cylinder and two end spheres; the ray leaves the (convex)
         # union where it leaves the last of the pieces it passes through.
         radius, half = size[0], size[1]
-        radial_low, radial_high = _disc_interval(p, w, radius)
-        axial_low, axial_high = _slab(p[:, 2], w[:, 2], half)
+        back = -w
+        radial_low, radial_high = -_disc_exit(p, back, radius), _disc_exit(p, w, radius)
+        axial_low, axial_high = -_slab_exit(p[:, 2], back[:, 2], half), _slab_exit(p[:, 2], w[:, 2], half)
         body_low, body_high = np.maximum(radial_low, axial_low), np.minimum(radial_high, axial_high)
         body = np.where(body_high >= body_low, body_high, -np.inf)
         candidates = [body]
@@ -105,7 +113,18 @@ def _local_exit(geom_type: int, size: np.ndarray, p: np.ndarray, w: np.ndarray) 
         t = np.where(np.isfinite(t), t, np.nan)
     else:
         t = np.full(count, np.nan)
+        normal = np.full((count, 3), np.nan)
     return t, normal
+
+
+def _geom_exit(model: mujoco.MjModel, data: mujoco.MjData, geom: int, origin: np.ndarray,
+               directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exit t and outward world normal (not normalised) of the rays from `origin` through `geom`."""
+    rotation = data.geom_xmat[geom].reshape(3, 3)
+    local_origin = ((origin - data.geom_xpos[geom]) @ rotation)[None]
+    t, local_normal = _local_exit(int(model.geom_type[geom]), model.geom_size[geom], local_origin,
+                                  directions @ rotation)
+    return t, local_normal @ rotation.T
 
 
 def exit_distance(
@@ -127,20 +146,18 @@ def exit_distance(
     no analytic exit or the solution does not lie beyond the entry.
     """
     geom_id = np.asarray(geom_id)
-    exit_m = np.full(geom_id.shape, np.nan)
-    normal = np.full((geom_id.shape[0], 3), np.nan)
-    for geom in np.unique(geom_id):
-        rows = np.flatnonzero(geom_id == geom)
-        rotation = data.geom_xmat[geom].reshape(3, 3)
-        local_origin = (origin - data.geom_xpos[geom]) @ rotation
-        local_directions = directions[rows] @ rotation
-        p = np.broadcast_to(local_origin, local_directions.shape)
-        t, local_normal = _local_exit(int(model.geom_type[geom]), model.geom_size[geom], p, local_directions)
-        exit_m[rows] = t
-        normal[rows] = local_normal @ rotation.T
-    lengths = np.linalg.norm(normal, axis=1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        normal = normal / lengths
-    valid = np.isfinite(exit_m) & (exit_m > entry_m + 1e-6) & np.all(np.isfinite(normal), axis=1)
+    count = geom_id.shape[0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if count and (geom_id == geom_id[0]).all():
+            # One geom (most shells are a single primitive): no gathers.
+            exit_m, normal = _geom_exit(model, data, int(geom_id[0]), origin, directions)
+        else:
+            exit_m = np.full(count, np.nan)
+            normal = np.full((count, 3), np.nan)
+            for geom in np.unique(geom_id):
+                rows = np.flatnonzero(geom_id == geom)
+                exit_m[rows], normal[rows] = _geom_exit(model, data, int(geom), origin, directions[rows])
+        normal /= np.sqrt(np.add.reduce(normal * normal, axis=1, keepdims=True))  # np.linalg.norm's sum
+    valid = np.isfinite(exit_m) & (exit_m > entry_m + 1e-6) & np.isfinite(normal).all(axis=1)
     exit_m[~valid] = np.nan
     return exit_m, normal
