@@ -70,27 +70,32 @@ def shell_paths(
     t = np.take(geom_transmission, geoms)
 
     exit_m, exit_normal = exit_distance(caster.model, caster.data, geoms, origin, directions, entry)
-    ok = np.flatnonzero(np.isfinite(exit_m))
     parts: list[tuple[np.ndarray, ...]] = []  # (rays, range, normal, geom, gain), concatenated below
-    if ok.size:
+    finite = np.isfinite(exit_m)
+    if finite.any():
+        # The rays with a back wall (most often all of them: then no gathers).
+        ok = slice(None) if finite.all() else np.flatnonzero(finite)
+        back_rays, back_geoms, back_exit, back_entry = rays[ok], geoms[ok], exit_m[ok], entry[ok]
         inner = -(exit_normal[ok] @ rotation)  # the far wall's inner side faces the sensor
         two_way = t[ok] ** 2
-        parts.append((rays[ok], exit_m[ok], inner, geoms[ok], two_way))
+        parts.append((back_rays, back_exit, inner, back_geoms, two_way))
         # Reverberation is a coherent, specular path: only rays that meet the near wall close to
         # square-on (within the specular lobe) stay in the beam round trip after round trip.
-        rho = np.take(geom_reverberation, geoms[ok])
-        square_on = np.clip(-np.einsum("ij,ij->i", hits.normal[rays[ok]], config.ray_directions[rays[ok]]), 0.0, 1.0)
+        rho = np.take(geom_reverberation, back_geoms)
+        square_on = np.clip(-np.einsum("ij,ij->i", hits.normal[back_rays], config.ray_directions[back_rays]), 0.0, 1.0)
         lobe = square_on**config.specular_exponent
         ringing = np.flatnonzero((rho > 0) & (lobe > _RINGING_THRESHOLD))
-        if ringing.size:
-            # Every echo of the ladder shares its rays, normals and geoms: gathered once.
-            ring_rays, ring_geoms, ring_exit = rays[ok][ringing], geoms[ok][ringing], exit_m[ok][ringing]
-            ring_inner, ring_rho = inner[ringing], rho[ringing]
-            separation = ring_exit - entry[ok][ringing]
-            base = two_way[ringing] * lobe[ringing]
-            for k in range(1, reverberation_echoes + 1):
-                gain = base * ring_rho**k
-                parts.append((ring_rays, ring_exit + k * separation, ring_inner, ring_geoms, gain))
+        echoes = reverberation_echoes
+        if ringing.size and echoes > 0:
+            # The whole ladder as one block, echo k's rays after echo k - 1's (rho^k as numpy's ** has it).
+            ring_rays, ring_geoms, ring_exit = back_rays[ringing], back_geoms[ringing], back_exit[ringing]
+            ring_rho = rho[ringing]
+            order = np.arange(1, echoes + 1, dtype=np.float64)[:, None]
+            separation = ring_exit - back_entry[ringing]
+            powers = np.array([ring_rho**k for k in range(1, echoes + 1)])
+            gain = (two_way[ringing] * lobe[ringing]) * powers
+            parts.append((np.tile(ring_rays, echoes), (ring_exit + order * separation).ravel(),
+                          np.tile(inner[ringing], (echoes, 1)), np.tile(ring_geoms, echoes), gain.ravel()))
 
     distance, geom, normal = caster.cast_subset(rays, origin, directions, target_body_id, config.range_max_m)
     behind = np.flatnonzero((geom >= 0) & (distance > 0))
