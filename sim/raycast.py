@@ -69,8 +69,9 @@ class SonarRayCaster:
         if rng is not None and self.config.elevation_jitter:
             offsets = rng.random(self.config.num_rays)
             offsets -= 0.5
-            # One offset per coordinate: a contiguous product is faster than numpy's broadcast over 3.
-            np.multiply(self._jitter_step, np.repeat(offsets, 3).reshape(-1, 1, 3), out=self._jittered)
+            # One offset per coordinate: a contiguous product is faster than numpy's broadcast over 3,
+            # and cv2.merge interleaves the three copies faster than np.repeat.
+            np.multiply(self._jitter_step, cv2.merge((offsets, offsets, offsets)).reshape(-1, 1, 3), out=self._jittered)
             directions = np.add(self._jittered, self._sensor_directions, out=self._jittered)
         cv2.transform(
             directions,
