@@ -108,7 +108,6 @@ def speckle_autocorrelation(image: np.ndarray, max_lag: int = MAX_LAG) -> tuple[
     return np.array(_autocorrelation(texture, 0, max_lag)), np.array(_autocorrelation(texture, 1, max_lag))
 
 
-
 SLOW_SIGMA_PX = 4.0
 """Gaussian width of the local mean whose variance `slow_variance_share` measures: beyond what the
 beam and pulse response correlate (lags of 1-3 px)."""
@@ -124,6 +123,7 @@ def slow_variance_share(image: np.ndarray) -> float:
         raise ValueError("crop has no texture (constant levels)")
     slow = cv2.GaussianBlur(centre, (0, 0), SLOW_SIGMA_PX)
     return float(np.mean((slow - centre.mean()) ** 2)) / variance
+
 
 def crop_statistics(image: np.ndarray) -> dict[str, float]:
     """The statistics (`STATISTICS`) of one 8-bit crop (rows: range, far side first)."""

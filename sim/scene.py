@@ -418,7 +418,7 @@ class SonarScene:
         factor = np.ones(hits.num_rays, dtype=np.float32)
         if on_plate.size:
             points = target.caster.origin + target.caster.world_directions[on_plate] * hits.distance_m[on_plate, None]
-            # World to the plate geom's frame: its axes are the rows of xmat's transpose.
+            # World to the plate geom's frame: R^T (p - x), with R = xmat (its columns are the geom's axes).
             local = (points - physics.data.geom_xpos[geom]) @ physics.data.geom_xmat[geom].reshape(3, 3)
             factor[on_plate] = texture_at(target.plate_texture, self.appearance.plate_side_m, local[:, :2])
         return dataclasses.replace(hits, reflectivity_factor=factor)
