@@ -47,8 +47,8 @@ class SonarCNN(nn.Module):
 
 
 class MeanLogits(nn.Module):
-    """CNNs of one config as one network whose logits are the mean of theirs (the cross-fit pair).
-    Stacking the pair into grouped convolutions saved 2% under ONNX Runtime (1.22 against 1.25 ms
+    """CNNs of one config as one network whose logits are the mean of theirs (the cross-fit CNNs).
+    Stacking a pair into grouped convolutions saved 2% under ONNX Runtime (1.22 against 1.25 ms
     a look on the development machine), not worth the code, so the members run one after the other."""
 
     def __init__(self, members: list[SonarCNN]):
@@ -63,16 +63,16 @@ class MeanLogits(nn.Module):
         return torch.stack([member(x) for member in self.members]).mean(dim=0)
 
 
-DEPLOY_MODES = ("full", "crossfit_adjacent", "crossfit_pair")
+DEPLOY_MODES = ("full", "crossfit_adjacent", "crossfit_mean")
 """Which CNN answers for looks the cross-fitted CNNs did not hold out (test frames, live looks):
-``full``, the CNN fitted on every training frame; ``crossfit_adjacent``, the cross-fit CNN whose
-training half-sectors are the ones next to the frame (a test frame in the first half of its
-sector has the previous training sector's second half as nearest training frames, which
-cross-fit model 0 fitted); ``crossfit_pair``, the mean logits of both cross-fit CNNs. The two
-cross-fit modes use the model family that produced the training beliefs (out of fold), at the
-same nearest-training-frame distance as ``full``, so the beliefs a policy meets at deployment
-are distributed like the ones it trained on; ``full`` fits 2.7 times as many frames and is
-more accurate and more confident than anything the training beliefs show."""
+``full``, the CNN fitted on every training frame; ``crossfit_adjacent``, a cross-fit CNN that
+fitted the training half-sector next to the frame, where its nearest training frames lie
+(`models.splits.adjacent_crossfit_model`); ``crossfit_mean``, the mean logits of every cross-fit
+CNN (2 or 4 forward passes a look). The two cross-fit modes use the model family that produced
+the training beliefs (out of fold), at the same nearest-training-frame distance as ``full``, so
+the beliefs a policy meets at deployment are distributed like the ones it trained on; ``full``
+fits 2.7 (2 folds) or 1.5 (4 folds) times as many frames as a cross-fit CNN and is more accurate
+and more confident than anything the training beliefs show."""
 DEFAULT_DEPLOY = "full"
 
 
@@ -145,12 +145,12 @@ class CNNCheckpoint:
         ``crossfit_adjacent``, whose member depends on the frame's azimuth), in eval mode."""
         if deploy == "full":
             return self.model()
-        if deploy == "crossfit_pair":
-            if len(self.crossfit_state_dicts) != 2:
-                raise CheckpointError(f"deploy 'crossfit_pair' needs a cross-fitted CNN (two cross-fit weight "
-                                      f"sets), this one has {len(self.crossfit_state_dicts)}")
+        if deploy == "crossfit_mean":
+            if len(self.crossfit_state_dicts) < 2:
+                raise CheckpointError(f"deploy 'crossfit_mean' needs a cross-fitted CNN (two or more cross-fit "
+                                      f"weight sets), this one has {len(self.crossfit_state_dicts)}")
             return MeanLogits([self.model(state) for state in self.crossfit_state_dicts])
-        raise ValueError(f"deploy must be 'full' or 'crossfit_pair' for a frame-independent network, got {deploy!r}")
+        raise ValueError(f"deploy must be 'full' or 'crossfit_mean' for a frame-independent network, got {deploy!r}")
 
     def content_hash(self) -> str:
         """Hash of the weights and metadata (not of the file: ``torch.save`` output is not

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from models.splits import SPLITS
+from models.splits import CROSSFIT_FOLD_COUNTS, SPLITS
 from models.turntable import Task
 
 
@@ -43,6 +43,11 @@ class CNNTrainConfig:
     every optimiser step; the average is what is validated, early-stopped and returned. 0 turns it
     off (the raw weights). Averaging flattens the epoch-to-epoch swings of accuracy on another
     domain than the training one (a sim-trained CNN on real frames)."""
+    crossfit_folds: int = 4
+    """Cross-fit folds of the sector split (`models.splits`, 2 or 4): each cross-fit CNN fits about
+    37% (2 folds) or 68% (4) of the training frames, so 4 give out-of-fold outputs (the training
+    beliefs, the temperature, the fusion model) closer to the deployed CNN's, at about twice the
+    cross-fits' cost (README, Perception)."""
     seed: int = 0
     threads: int = 2
     frames_per_sequence: int | None = None
@@ -55,6 +60,8 @@ class CNNTrainConfig:
         for name in ("width", "max_epochs", "batch_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.crossfit_folds not in CROSSFIT_FOLD_COUNTS:
+            raise ValueError(f"crossfit_folds must be one of {CROSSFIT_FOLD_COUNTS}, got {self.crossfit_folds!r}")
         if self.patience is not None and self.patience < 1:
             raise ValueError(f"patience must be >= 1 or None, got {self.patience}")
         if not 0.0 <= self.weight_average_decay < 1.0:

@@ -1,8 +1,8 @@
 """Builds and caches the look table (models/look_table.py) of a trained CNN over the real data.
 
-Which CNN answers for a frame: training-sector frames get the cross-fitted CNN of the other
-half-sector fold (it never saw them); test and guard frames get the deployed CNN
-(`models.cnn.DEPLOY_MODES`: the full CNN, the adjacent cross-fit CNN or the cross-fit pair). The cache file
+Which CNN answers for a frame: training-sector frames get the cross-fit CNN that held out their
+fold (it never saw them; `models.splits`); test and guard frames get the deployed CNN
+(`models.cnn.DEPLOY_MODES`: the full CNN, the adjacent cross-fit CNN or the cross-fit mean). The cache file
 ``<cnn_dir>/looks-<key>.npz`` is keyed by the checkpoint's content (weights and metadata), the data manifest and the
 number of perturbed draws, so a retrained CNN or changed data never reuses a stale table.
 
@@ -29,7 +29,7 @@ from models.look_table import LookTable, SequenceLooks
 from models.orientation import OrientationEstimator
 from models.paths import resolve_data_dir, cnn_checkpoint
 from models.preprocess import INPUT_SIZE, preprocess
-from models.splits import TRAIN, crossfit_fold, sector_partition
+from models.splits import CROSSFIT_FOLD_COUNTS, TEST, TRAIN, adjacent_crossfit_model, crossfit_fold, sector_partition
 from models.train_cnn import predict_logits
 from models.turntable import DatasetError, Task, TurntableDataset, read_gray
 
@@ -63,17 +63,17 @@ def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draw
     if not same_data and not other_data:
         raise ValueError(f"{path}: trained on other data (manifest {checkpoint.data_manifest_hash}, "
                          f"now {manifest_hash})")
-    if same_data and (checkpoint.train_config["split"] != "sector" or len(checkpoint.crossfit_state_dicts) != 2):
+    folds = len(checkpoint.crossfit_state_dicts)
+    if same_data and (checkpoint.train_config["split"] != "sector" or folds not in CROSSFIT_FOLD_COUNTS):
         raise ValueError(f"{path}: the look table needs a CNN trained with --split sector (cross-fitted)")
     deployed = checkpoint.deployed_model("full" if deploy == "crossfit_adjacent" else deploy)
-    folds = [checkpoint.model(s) for s in checkpoint.crossfit_state_dicts]
+    crossfit_models = [checkpoint.model(s) for s in checkpoint.crossfit_state_dicts]
     temperature = checkpoint.temperature
     orientation = OrientationEstimator()
     sequences = []
     for s, (sequence_id, frames) in enumerate(tqdm(dataset.sequences.items(), desc="look table", disable=not progress)):
         azimuth = np.array([f.azimuth_deg for f in frames])
         partition = sector_partition(azimuth)
-        fold = crossfit_fold(azimuth)
         draws = 1 + perturbed_draws + DEFAULT_OCCLUDED_DRAWS
         views = np.zeros((len(frames), draws, INPUT_SIZE, INPUT_SIZE), dtype=np.float32)
         for i, frame in enumerate(frames):
@@ -85,14 +85,15 @@ def build_look_table(cnn_dir: Path, data_dir: Path | None = None, perturbed_draw
             arc_rng = np.random.default_rng([PERTURBATION_SEED, s, i, 1])
             for d in range(DEFAULT_OCCLUDED_DRAWS):
                 views[i, 1 + perturbed_draws + d] = augment.occluded_arc_look(clean, arc_rng)
-        # A training frame of fold f was held out by the CNN fitted on the other fold, i.e.
-        # crossfit model f (models/train_cnn.py trains model f on fold 1 - f; frames of the
-        # cross-fit guard band were in neither fit, so the model of their half held them out too).
-        model_of_frame = np.where((partition == TRAIN) & same_data, fold, -1)
-        if deploy == "crossfit_adjacent" and same_data:
-            model_of_frame = np.where(same_data, fold, -1)
+        # A training frame of fold f was held out by cross-fit model f; a frame of the cross-fit
+        # guard band was fitted by no model of its sectors, so the model of its half held it out too.
+        model_of_frame = np.full(len(frames), -1)
+        if same_data:
+            model_of_frame[partition == TRAIN] = crossfit_fold(azimuth[partition == TRAIN], folds)
+            if deploy == "crossfit_adjacent":
+                model_of_frame[partition == TEST] = adjacent_crossfit_model(azimuth[partition == TEST], folds)
         logits = np.zeros((len(frames), draws, len(dataset.class_names)))
-        for m, model in ((-1, deployed), *enumerate(folds)):
+        for m, model in ((-1, deployed), *enumerate(crossfit_models)):
             sel = np.flatnonzero(model_of_frame == m)
             if sel.size:
                 logits[sel] = predict_logits(model, views[sel].reshape(-1, INPUT_SIZE, INPUT_SIZE)).reshape(sel.size, draws, -1)

@@ -27,7 +27,8 @@ from models.calibration import (confusion_counts, confusion_probabilities, expec
                                 nll, softmax)
 from models.cnn import CNNCheckpoint, CNNConfig, SonarCNN
 from models.preprocess import INPUT_SIZE, preprocess
-from models.splits import DROPPED, TEST, TRAIN, VAL, crossfit_member, random_frame_partition, sector_partition
+from models.splits import (DROPPED, TEST, TRAIN, VAL, crossfit_fit_mask, crossfit_member, random_frame_partition,
+                           sector_partition)
 from models.turntable import Task, TurntableDataset, read_gray
 from models.threads import set_torch_threads
 from models.cnn_train_config import CNNTrainConfig
@@ -220,16 +221,21 @@ class _Fitted:
 
 
 def _fit_crossfitted(frames: FrameSet, train_idx: np.ndarray, num_classes: int, config: CNNTrainConfig) -> _Fitted:
-    """Sector split: two cross-fit CNNs give held-out outputs and the epoch budget; the deployed
-    CNN fits every training frame for their mean best epoch."""
+    """Sector split: `config.crossfit_folds` cross-fit CNNs give held-out outputs and the epoch
+    budget; the deployed CNN fits every training frame for their mean best epoch."""
     best_epochs, states, held, logits, logits_perturbed, distance = [], [], [], [], [], []
-    for fold in (0, 1):
-        # model `fold` fits the other fold and holds this one out; frames of the cross-fit
-        # guard band (NO_FOLD) are in neither, so held-out frames sit as far from the
-        # model's training frames as test frames sit from the training sectors
-        fit_idx = train_idx[frames.fold[train_idx] == 1 - fold]
-        held_idx = train_idx[frames.fold[train_idx] == fold]
-        result = fit(frames, fit_idx, held_idx, num_classes, config, config.seed * 10 + fold, desc=f"cross-fit {fold}")
+    member = crossfit_member(frames.azimuth_deg, config.crossfit_folds)
+    for model in range(config.crossfit_folds):
+        # model k holds out fold k and fits the rest but the guard bands of fold k's sectors, so
+        # held-out frames sit as far from the model's training frames as test frames sit from
+        # the training sectors (models.splits)
+        fit_idx = np.flatnonzero(crossfit_fit_mask(frames.azimuth_deg, model, config.crossfit_folds))
+        held_idx = train_idx[member[train_idx] == model]
+        if held_idx.size == 0 or fit_idx.size == 0:
+            raise ValueError(f"cross-fit model {model} of {config.crossfit_folds} has {fit_idx.size} frames to fit and "
+                             f"{held_idx.size} to hold out: too few training-sector frames for this many folds")
+        result = fit(frames, fit_idx, held_idx, num_classes, config, config.seed * 10 + model,
+                     desc=f"cross-fit {model}")
         best_epochs.append(result.best_epoch)
         states.append(result.model.state_dict())
         held.append(held_idx)

@@ -18,7 +18,7 @@ from models.look_table_builder import load_or_build_look_table
 from models.perception import Perception
 from pathlib import Path
 
-from models.splits import TEST, TRAIN, crossfit_fold
+from models.splits import TEST, TRAIN, adjacent_crossfit_model, crossfit_fold
 from models.turntable import read_gray
 from models.train_cnn import CNNTrainConfig, train_cnn
 
@@ -37,6 +37,15 @@ def trained(tmp_path_factory):
     return root, out, report
 
 
+@pytest.fixture(scope="module")
+def trained2(trained, tmp_path_factory):
+    """The same data with 2 cross-fit folds (the default has 4)."""
+    root = trained[0]
+    out = tmp_path_factory.mktemp("cnn2")
+    config = CNNTrainConfig(max_epochs=3, patience=2, width=8, threads=1, seed=0, crossfit_folds=2)
+    return root, out, train_cnn(config, root, out)
+
+
 def test_report_and_checkpoint(trained):
     root, out, report = trained
     assert REPORT_KEYS <= set(report)
@@ -46,7 +55,7 @@ def test_report_and_checkpoint(trained):
     assert np.array(report["confusion"]).sum() == report["frames"]["test"]
     checkpoint = CNNCheckpoint.load(out / "cnn.pt")
     assert checkpoint.class_names == ("can", "valve", "wrench")
-    assert len(checkpoint.crossfit_state_dicts) == 2
+    assert len(checkpoint.crossfit_state_dicts) == 4 and report["config"]["crossfit_folds"] == 4
     assert np.allclose(checkpoint.heldout_confusion.sum(1), 1.0)
     assert not list(out.glob("*.tmp"))
 
@@ -85,6 +94,36 @@ def test_missing_checkpoint_is_a_clear_error(tmp_path, capsys):
     assert "CNN checkpoint not found" in capsys.readouterr().err
 
 
+def _check_out_of_fold(table, checkpoint: CNNCheckpoint, folds: int, deploy: str = "full") -> dict[str, int]:
+    """A training frame's clean posterior is the cross-fit CNN's that held out its fold (and not
+    another's); a test frame's is the deployed CNN's, or under ``crossfit_adjacent`` the CNN
+    `models.splits.adjacent_crossfit_model` names. Returns the frames checked per partition."""
+    models = {"deployed": checkpoint.model(), **{k: checkpoint.model(state)
+                                                 for k, state in enumerate(checkpoint.crossfit_state_dicts)}}
+    assert len(models) == folds + 1
+    checked = {"train": 0, "test": 0}
+    for seq in table.sequences[:2]:
+        fold = crossfit_fold(seq.azimuth_deg, folds)
+        adjacent = adjacent_crossfit_model(seq.azimuth_deg, folds)
+        for i in range(len(seq.azimuth_deg)):
+            x = torch.from_numpy(preprocess(read_gray(Path(seq.frame_paths[i]))))[None, None]
+            with torch.inference_mode():
+                outputs = {k: softmax(m(x).numpy()[0], checkpoint.temperature) for k, m in models.items()}
+            if seq.partition[i] == TRAIN:
+                expected = outputs[int(fold[i])]
+                for k in range(folds):
+                    if k != fold[i]:
+                        assert not np.allclose(seq.posterior[i, 0], outputs[k], atol=1e-6)
+                checked["train"] += 1
+            elif seq.partition[i] == TEST:
+                expected = outputs["deployed" if deploy == "full" else int(adjacent[i])]
+                checked["test"] += 1
+            else:
+                continue
+            assert np.allclose(seq.posterior[i, 0], expected, atol=1e-5)
+    return checked
+
+
 def test_look_table_is_cached_and_out_of_fold(trained):
     root, out, _ = trained
     table = load_or_build_look_table(out, root, perturbed_draws=2, progress=False)
@@ -96,45 +135,39 @@ def test_look_table_is_cached_and_out_of_fold(trained):
     assert seq.occluded_draws > 0
     assert (seq.partition == TRAIN).any() and (seq.partition == TEST).any()
     assert np.all((seq.orientation_deg >= 0) & (seq.orientation_deg < 180))
-    # out of fold: a training frame's clean posterior is the cross-fit CNN's that did not fit it
-    # (model f for a frame of half f), a test frame's is the deployed CNN's
-    checkpoint = CNNCheckpoint.load(out / "cnn.pt")
-    models = {"deployed": checkpoint.model(), 0: checkpoint.model(checkpoint.crossfit_state_dicts[0]),
-              1: checkpoint.model(checkpoint.crossfit_state_dicts[1])}
-    checked = {"train": 0, "test": 0}
-    for seq in table.sequences[:2]:
-        fold = crossfit_fold(seq.azimuth_deg)
-        for i in range(0, len(seq.azimuth_deg), 5):
-            x = torch.from_numpy(preprocess(read_gray(Path(seq.frame_paths[i]))))[None, None]
-            with torch.inference_mode():
-                outputs = {k: softmax(m(x).numpy()[0], checkpoint.temperature) for k, m in models.items()}
-            if seq.partition[i] == TRAIN:
-                expected, other = outputs[int(fold[i])], outputs[1 - int(fold[i])]
-                checked["train"] += 1
-                assert not np.allclose(seq.posterior[i, 0], other, atol=1e-6)
-            elif seq.partition[i] == TEST:
-                expected = outputs["deployed"]
-                checked["test"] += 1
-            else:
-                continue
-            assert np.allclose(seq.posterior[i, 0], expected, atol=1e-5)
+    checked = _check_out_of_fold(table, CNNCheckpoint.load(out / "cnn.pt"), 4)
     assert checked["train"] > 0 and checked["test"] > 0
 
 
-def test_crossfit_pair_deploys_the_mean_logits_of_both_cross_fit_cnns(trained, tmp_path):
-    """Under ``--deploy crossfit_pair`` a test frame's posterior is softmax of the mean of the two
+@pytest.mark.parametrize("folds,deploy", [(4, "crossfit_adjacent"), (2, "full"), (2, "crossfit_adjacent")])
+def test_look_table_is_out_of_fold_for_each_fold_count(trained, trained2, folds, deploy, tmp_path):
+    """Every training frame's posterior comes from the one cross-fit CNN that held it out; under
+    ``crossfit_adjacent`` a test frame's from the CNN that fitted the half-sector next to it."""
+    root, trained_dir, report = trained if folds == 4 else trained2
+    out = tmp_path / "cnn"  # its own folder: the tables it caches stay out of the other tests' way
+    out.mkdir()
+    shutil.copy(trained_dir / "cnn.pt", out / "cnn.pt")
+    checkpoint = CNNCheckpoint.load(out / "cnn.pt")
+    assert len(checkpoint.crossfit_state_dicts) == folds == report["config"]["crossfit_folds"]
+    table = load_or_build_look_table(out, root, perturbed_draws=1, progress=False, deploy=deploy)
+    checked = _check_out_of_fold(table, checkpoint, folds, deploy)
+    assert checked["train"] > 0 and checked["test"] > 0
+
+
+def test_crossfit_mean_deploys_the_mean_logits_of_every_cross_fit_cnn(trained, tmp_path):
+    """Under ``--deploy crossfit_mean`` a test frame's posterior is softmax of the mean of the four
     cross-fit CNNs' logits (checked against each eager model), training frames keep their
-    out-of-fold posteriors, and the live perception runs the same pair."""
+    out-of-fold posteriors, and the live perception runs the same ensemble."""
     root, trained_dir, _ = trained
     out = tmp_path / "cnn"  # its own folder: the tables it caches stay out of the other tests' way
     out.mkdir()
     shutil.copy(trained_dir / "cnn.pt", out / "cnn.pt")
     full = load_or_build_look_table(out, root, perturbed_draws=1, progress=False)
-    pair = load_or_build_look_table(out, root, perturbed_draws=1, progress=False, deploy="crossfit_pair")
+    pair = load_or_build_look_table(out, root, perturbed_draws=1, progress=False, deploy="crossfit_mean")
     assert pair.key != full.key
     checkpoint = CNNCheckpoint.load(out / "cnn.pt")
     folds = [checkpoint.model(state) for state in checkpoint.crossfit_state_dicts]
-    perception = Perception.load(out / "cnn.pt", deploy="crossfit_pair")
+    perception = Perception.load(out / "cnn.pt", deploy="crossfit_mean")
     checked = 0
     for seq_full, seq_pair in zip(full.sequences, pair.sequences):
         training = seq_full.partition == TRAIN
@@ -143,7 +176,8 @@ def test_crossfit_pair_deploys_the_mean_logits_of_both_cross_fit_cnns(trained, t
             x = preprocess(read_gray(Path(seq_full.frame_paths[i])))
             with torch.inference_mode():
                 logits = [m(torch.from_numpy(x)[None, None]).numpy()[0] for m in folds]
-            expected = softmax(0.5 * (logits[0] + logits[1]), checkpoint.temperature)
+            assert len(logits) == 4
+            expected = softmax(np.mean(logits, axis=0), checkpoint.temperature)
             assert np.allclose(seq_pair.posterior[i, 0], expected, atol=1e-5)
             assert not np.allclose(seq_pair.posterior[i, 0], seq_full.posterior[i, 0], atol=1e-4)
             assert np.allclose(perception.posterior_of_preprocessed(x), expected, atol=1e-5)
@@ -152,8 +186,8 @@ def test_crossfit_pair_deploys_the_mean_logits_of_both_cross_fit_cnns(trained, t
     with pytest.raises(ValueError, match="frame-independent"):
         checkpoint.deployed_model("crossfit_adjacent")
     single = dataclasses.replace(checkpoint, crossfit_state_dicts=())
-    with pytest.raises(CheckpointError, match="crossfit_pair"):
-        single.deployed_model("crossfit_pair")
+    with pytest.raises(CheckpointError, match="crossfit_mean"):
+        single.deployed_model("crossfit_mean")
 
 
 def test_choices_ignore_test_labels(trained, tmp_path, monkeypatch):

@@ -76,3 +76,9 @@ def test_no_patience_runs_the_whole_schedule_and_keeps_the_best_epoch(monkeypatc
 def test_a_patience_below_one_is_refused(patience):
     with pytest.raises(ValueError, match="patience"):
         CNNTrainConfig(patience=patience)
+
+
+@pytest.mark.parametrize("folds", [0, 1, 3, 8])
+def test_a_cross_fit_fold_count_the_split_does_not_define_is_refused(folds):
+    with pytest.raises(ValueError, match="crossfit_folds"):
+        CNNTrainConfig(crossfit_folds=folds)

@@ -9,7 +9,8 @@ from agents.evaluation.metrics import curve_value, frontier_statement, paired_di
 from models import augment
 from models.fusion import NAIVE_FUSION, FusionModel, fit_fusion, fusion_nll_by_looks, select_fusion
 from models.protocol import CONDITIONS, viewpoints_in_arc
-from models.splits import DROPPED, NO_FOLD, TEST, TRAIN, crossfit_member, sector_partition
+from models.splits import (DROPPED, NO_FOLD, TEST, TRAIN, adjacent_crossfit_model, crossfit_fit_mask,
+                           crossfit_member, sector_partition)
 from tests.fixtures import synthetic_look_table
 
 
@@ -34,6 +35,49 @@ def test_crossfit_guard_band_hand_cases():
     # training sector [22.5, 45): middle at 33.75, guard 5 degrees wide -> [31.25, 36.25)
     azimuth = np.array([25.0, 31.0, 31.5, 33.75, 36.0, 36.5, 42.0, 10.0])
     assert crossfit_member(azimuth).tolist() == [0, 0, NO_FOLD, NO_FOLD, NO_FOLD, 1, 1, NO_FOLD]
+
+
+def test_four_fold_cross_fit_hand_cases():
+    # sectors 1 [22.5, 45) and 5 [112.5, 135) are group 0, sector 3 [67.5, 90) group 1;
+    # sector 3's guard band is [76.25, 81.25); 50 and 65 lie in test sector 2 [45, 67.5)
+    azimuth = np.array([25.0, 33.75, 42.0, 70.0, 78.75, 88.0, 115.0, 50.0])
+    assert crossfit_member(azimuth, 4).tolist() == [0, NO_FOLD, 1, 2, NO_FOLD, 3, 0, NO_FOLD]
+    # model 2 holds out the first halves of group 1 and the guard bands of those sectors
+    assert crossfit_fit_mask(azimuth, 2, 4).tolist() == [True, True, True, False, False, True, True, False]
+    # model 1 holds out the second halves of group 0 and sector 1's guard band
+    assert crossfit_fit_mask(azimuth, 1, 4).tolist() == [True, False, False, True, True, True, True, False]
+    # 2 folds: model 0 fits the second halves only, no guard band anywhere
+    assert crossfit_fit_mask(azimuth, 0, 2).tolist() == [False, False, True, False, False, True, False, False]
+    # test frames: 50 is nearest sector 1's second half (fitted by model 0), 65 sector 3's first
+    # half (model 3), 95 sector 3's second half (model 2), 110 sector 5's first half (model 1)
+    assert adjacent_crossfit_model(np.array([50.0, 65.0, 95.0, 110.0]), 4).tolist() == [0, 3, 2, 1]
+    assert adjacent_crossfit_model(np.array([50.0, 65.0]), 2).tolist() == [0, 1]
+    with pytest.raises(ValueError, match="folds"):
+        crossfit_member(azimuth, 3)
+
+
+@pytest.mark.parametrize("folds", [2, 4])
+def test_every_training_frame_is_held_out_once_five_degrees_from_its_fit(folds):
+    azimuth = np.arange(0.0, 360.0, 0.05)
+    member = crossfit_member(azimuth, folds)
+    held_count = np.zeros(len(azimuth), dtype=int)
+    for model in range(folds):
+        fitted = crossfit_fit_mask(azimuth, model, folds)
+        held = member == model
+        held_count += held
+        gap = np.abs(azimuth[held][:, None] - azimuth[fitted][None, :]) % 360
+        assert 4.95 <= np.minimum(gap, 360 - gap).min() <= 5.0 + 1e-9  # the 5-degree guard band
+        share = fitted.sum() / (sector_partition(azimuth) == TRAIN).sum()
+        assert share == pytest.approx({2: 0.365, 4: 0.682}[folds], abs=0.01)
+    assert np.all(held_count[member != NO_FOLD] == 1)
+    # adjacent models fitted the training frame nearest each test frame
+    test = np.flatnonzero(sector_partition(azimuth) == TEST)[::37]
+    adjacent = adjacent_crossfit_model(azimuth[test], folds)
+    train = np.flatnonzero(sector_partition(azimuth) == TRAIN)
+    for i, model in zip(test, adjacent):
+        gap = np.abs(azimuth[train] - azimuth[i]) % 360
+        nearest = train[np.argmin(np.minimum(gap, 360 - gap))]
+        assert crossfit_fit_mask(azimuth[nearest:nearest + 1], int(model), folds)[0]
 
 
 @pytest.mark.parametrize("partition,parity", [("test", 0), ("train", 1)])

@@ -11,7 +11,7 @@ from pathlib import Path
 from agents.commands.common import COUNT, PROBABILITY, SEED, add_data_dir
 from models.cnn_train_config import CNNTrainConfig
 from models.paths import CNN_REPORT_NAME, DEFAULT_CNN_DIR, cnn_checkpoint, resolve_data_dir
-from models.splits import SPLITS
+from models.splits import CROSSFIT_FOLD_COUNTS, SPLITS
 from models.turntable import CROPS, GROUPINGS
 
 REPORT_KEYS = ("test_accuracy", "test_accuracy_perturbed", "test_accuracy_recropped", "shortcut_size_only_accuracy",
@@ -25,6 +25,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="sector: leak-free; random_frames_leaky: the legacy split, which leaks")
     train.add_argument("--grouping", choices=GROUPINGS, default=d.grouping, help="label set")
     train.add_argument("--crop", choices=CROPS, default=d.crop, help="dataset crop")
+    train.add_argument("--crossfit-folds", type=int, choices=CROSSFIT_FOLD_COUNTS, default=d.crossfit_folds,
+                       help="cross-fit folds of the sector split (4: each cross-fit CNN fits about 68%% of the "
+                            "training frames instead of 37%%, at twice the cross-fits' cost)")
     train.add_argument("--seed", type=SEED, default=d.seed, help="seeds the fits and augmentation")
     train.add_argument("--max-epochs", type=COUNT, default=d.max_epochs, help="epoch budget per fit")
     train.add_argument("--width", type=COUNT, default=d.width, help="channels of the first conv block")

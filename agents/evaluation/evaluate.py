@@ -126,7 +126,7 @@ def _load_perception(config: EvaluateConfig) -> Perceiver | None:
         warnings.warn(f"no CNN checkpoint at {checkpoint}; step and episode times come from the table")
         return None
     # crossfit_adjacent's member depends on the frame; both members cost the same as the full CNN.
-    return Perception.load(checkpoint, deploy="crossfit_pair" if config.deploy == "crossfit_pair" else "full")
+    return Perception.load(checkpoint, deploy="crossfit_mean" if config.deploy == "crossfit_mean" else "full")
 
 
 def _pick_trajectories(logs: list[EpisodeLog]) -> list[tuple[str, EpisodeLog]]:
