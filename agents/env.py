@@ -138,7 +138,7 @@ class ActiveFLSEnv(gym.Env):
     ``OCCLUDED_ARC_DEG`` (90-135 degrees, placed uniformly on the viewpoint circle): every look
     from a viewpoint inside it shows an occluded-arc draw (40-60% of the object's box at the
     background level, plus jitter), the other looks are clean. Training-partition episodes use
-    the training frames of both cross-fit folds (frames of the cross-fit guard band are skipped,
+    the training frames of every cross-fit fold (frames of the cross-fit guard band are skipped,
     so an out-of-fold posterior is as far from its CNN's training frames as a test look is).
 
     The belief after n looks is ``fusion.belief(S_n, n)`` with S_n the summed log surrogate

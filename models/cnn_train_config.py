@@ -46,8 +46,8 @@ class CNNTrainConfig:
     crossfit_folds: int = 4
     """Cross-fit folds of the sector split (`models.splits`, 2 or 4): each cross-fit CNN fits about
     37% (2 folds) or 68% (4) of the training frames, so 4 give out-of-fold outputs (the training
-    beliefs, the temperature, the fusion model) closer to the deployed CNN's, at about twice the
-    cross-fits' cost (README, Perception)."""
+    beliefs, the temperature, the fusion model) closer to the deployed CNN's; the cross-fits then
+    train 3.7 times as many images, the whole CNN stage about 2.3 times (README, Perception)."""
     seed: int = 0
     threads: int = 2
     frames_per_sequence: int | None = None

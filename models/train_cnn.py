@@ -1,7 +1,8 @@
 """Training, cross-fitting, calibration and the report of the CNN observation model.
 
-Under the ``sector`` split the training sectors are cross-fitted (models/splits.py): a CNN is
-fitted on each half-sector fold (the cross-fit guard band in the middle of each sector in neither) and predicts the other, which gives (a) the best epoch count, (b)
+Under the ``sector`` split the training sectors are cross-fitted (models/splits.py): for each of
+`CNNTrainConfig.crossfit_folds` folds (half-sectors) a CNN is fitted on the other folds and predicts
+that one, which gives (a) the best epoch count, (b)
 held-out logits at test-like angular distances for the temperature and the confusion matrix,
 and (c) out-of-fold posteriors for PPO training beliefs (models/look_table_builder.py). The
 deployed CNN is then fitted on all training frames for the mean best epoch count of the folds.

@@ -27,7 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--crop", choices=CROPS, default=d.crop, help="dataset crop")
     train.add_argument("--crossfit-folds", type=int, choices=CROSSFIT_FOLD_COUNTS, default=d.crossfit_folds,
                        help="cross-fit folds of the sector split (4: each cross-fit CNN fits about 68%% of the "
-                            "training frames instead of 37%%, at twice the cross-fits' cost)")
+                            "training frames instead of 37%%; the CNN stage trains about 2.3 times as many images)")
     train.add_argument("--seed", type=SEED, default=d.seed, help="seeds the fits and augmentation")
     train.add_argument("--max-epochs", type=COUNT, default=d.max_epochs, help="epoch budget per fit")
     train.add_argument("--width", type=COUNT, default=d.width, help="channels of the first conv block")

@@ -37,7 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=SEED, default=d.seed, help="draws the episodes and seeds the agents")
     parser.add_argument("--deploy", choices=DEPLOY_MODES, default=d.deploy,
                         help="CNN for test looks: fitted on all training frames, the adjacent cross-fit CNN, or "
-                             "the mean logits of both cross-fit CNNs (models.cnn.DEPLOY_MODES)")
+                             "the mean logits of every cross-fit CNN (models.cnn.DEPLOY_MODES)")
     parser.add_argument("--partition", choices=("test", "train"), default=d.partition,
                         help="test sectors (the report) or training sectors with out-of-fold posteriors "
                              "(the validation partition every choice is made on)")

@@ -23,7 +23,7 @@ def register_bench(bench_targets: argparse._SubParsersAction) -> None:
     bench.add_argument("--checkpoint", type=Path, default=cnn_checkpoint(DEFAULT_CNN_DIR),
                        help="CNN to time (an untrained CNN of the default size when the file is missing)")
     bench.add_argument("--deploy", choices=LIVE_DEPLOY_MODES, default=DEFAULT_DEPLOY,
-                       help="network to time: the full CNN, or both cross-fit CNNs averaged (models.cnn.DEPLOY_MODES)")
+                       help="network to time: the full CNN, or every cross-fit CNN averaged (models.cnn.DEPLOY_MODES)")
     bench.add_argument("--repeats", type=COUNT, default=500, help="timed calls per figure")
     bench.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
     bench.set_defaults(func=run)
