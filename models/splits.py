@@ -75,9 +75,11 @@ def sector_partition(azimuth_deg: np.ndarray) -> np.ndarray:
     return codes
 
 
-def _check_fold_count(folds: int) -> None:
+def _fold_of(sector: np.ndarray, half: np.ndarray, folds: int) -> np.ndarray:
+    """Fold ``half + 2 * group`` of a half of a training sector, group ``(sector // 2) % (folds // 2)``."""
     if folds not in CROSSFIT_FOLD_COUNTS:
         raise ValueError(f"cross-fit folds must be one of {CROSSFIT_FOLD_COUNTS}, got {folds!r}")
+    return (half + 2 * ((sector // 2) % (folds // 2))).astype(np.int8)
 
 
 def crossfit_fold(azimuth_deg: np.ndarray, folds: int = 2) -> np.ndarray:
@@ -85,10 +87,8 @@ def crossfit_fold(azimuth_deg: np.ndarray, folds: int = 2) -> np.ndarray:
     half of a sector and 1 for the second, and group ``(sector // 2) % (folds // 2)`` (always 0 with
     2 folds; with 4, sectors 1, 5, 9, 13 are group 0 and 3, 7, 11, 15 group 1). Meaningful for
     training frames; for a guard-band frame it is the fold of the half it lies in."""
-    _check_fold_count(folds)
     sector, offset = _sector_position(azimuth_deg)
-    half = (offset >= SECTOR_WIDTH_DEG / 2).astype(np.int8)
-    return (half + 2 * ((sector // 2) % (folds // 2))).astype(np.int8)
+    return _fold_of(sector, (offset >= SECTOR_WIDTH_DEG / 2).astype(int), folds)
 
 
 def _in_crossfit_guard(azimuth_deg: np.ndarray) -> np.ndarray:
@@ -124,11 +124,9 @@ def adjacent_crossfit_model(azimuth_deg: np.ndarray, folds: int) -> np.ndarray:
     frame, the one its nearest training frames lie in (a frame in the first half of test sector e
     is nearest the second half of sector e - 1, which the model holding out the first halves of
     e - 1's group fitted; symmetrically for the second half)."""
-    _check_fold_count(folds)
     sector, offset = _sector_position(azimuth_deg)
     half = (offset >= SECTOR_WIDTH_DEG / 2).astype(int)
-    neighbour = np.where(half == 0, sector - 1, sector + 1) % SECTOR_COUNT
-    return (half + 2 * ((neighbour // 2) % (folds // 2))).astype(np.int8)
+    return _fold_of(np.where(half == 0, sector - 1, sector + 1) % SECTOR_COUNT, half, folds)
 
 
 VALIDATION_SECTOR_PERIOD = 4

@@ -47,7 +47,7 @@ class FrameSet:
     azimuth_deg: np.ndarray
     sequence: np.ndarray  # sequence index per frame
     partition: np.ndarray
-    fold: np.ndarray  # cross-fit membership (models.splits.crossfit_member: 0, 1 or NO_FOLD)
+    fold: np.ndarray  # 2-fold cross-fit membership (models.splits.crossfit_member: 0, 1 or NO_FOLD)
     paths: list[str] = field(default_factory=list)
     poses: list[str] = field(default_factory=list)
     """Pose of each frame's sequence as its file names say (``sideways``, ``standing``; a synthetic
@@ -230,7 +230,7 @@ def _fit_crossfitted(frames: FrameSet, train_idx: np.ndarray, num_classes: int, 
         # model k holds out fold k and fits the rest but the guard bands of fold k's sectors, so
         # held-out frames sit as far from the model's training frames as test frames sit from
         # the training sectors (models.splits)
-        fit_idx = np.flatnonzero(crossfit_fit_mask(frames.azimuth_deg, model, config.crossfit_folds))
+        fit_idx = train_idx[crossfit_fit_mask(frames.azimuth_deg[train_idx], model, config.crossfit_folds)]
         held_idx = train_idx[member[train_idx] == model]
         if held_idx.size == 0 or fit_idx.size == 0:
             raise ValueError(f"cross-fit model {model} of {config.crossfit_folds} has {fit_idx.size} frames to fit and "

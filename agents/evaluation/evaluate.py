@@ -125,7 +125,7 @@ def _load_perception(config: EvaluateConfig) -> Perceiver | None:
     if not checkpoint.is_file():
         warnings.warn(f"no CNN checkpoint at {checkpoint}; step and episode times come from the table")
         return None
-    # crossfit_adjacent's member depends on the frame; both members cost the same as the full CNN.
+    # crossfit_adjacent's member depends on the frame; each member costs what the full CNN costs.
     return Perception.load(checkpoint, deploy="crossfit_mean" if config.deploy == "crossfit_mean" else "full")
 
 
