@@ -7,6 +7,10 @@ operator would look at:
 - ``background_level`` / ``object_level``: median of the crop's border ring, and mean of its
   brightest tenth (the echo), both in display levels / 255;
 - ``contrast``: ``object_level - background_level``;
+- ``centre_contrast``: mean of the crop's central box (`CENTRE_SHARE` of each side) minus the
+  background level: whether the object's body returns more than what it stands on (real lying
+  bottles: a bright body; a rendered smooth cylinder: a glint line over a dark body and shadow),
+  which the brightest tenth alone does not say;
 - ``dark_fraction``: share of pixels below `DARK_LEVEL` (no echo or acoustic shadow);
 - ``speckle_length_range_px`` / ``speckle_length_bearing_px``: correlation length of the
   crop's texture (the image minus its local mean) along each axis, the sum of its
@@ -29,7 +33,7 @@ from collections.abc import Iterable, Mapping
 import cv2
 import numpy as np
 
-STATISTICS = ("background_level", "object_level", "contrast", "dark_fraction", "speckle_length_range_px",
+STATISTICS = ("background_level", "object_level", "contrast", "centre_contrast", "dark_fraction", "speckle_length_range_px",
               "speckle_length_bearing_px", "bright_depth", "front_share", "width_px", "height_px")
 """Names of the statistics, in report order."""
 
@@ -39,6 +43,9 @@ BRIGHT_SHARE = 0.1
 """Share of a crop's pixels that count as its bright returns."""
 BORDER_SHARE = 0.15
 """Width of the border ring (share of each side) whose median is the background level."""
+CENTRE_SHARE = 0.4
+"""Side of the central box (share of each side) whose mean is compared with the background: the
+real crops are drawn around the object, so their centre is its body."""
 TEXTURE_SIGMA_PX = 3.0
 """Gaussian width of the local mean removed before measuring texture correlation."""
 MAX_LAG = 4
@@ -140,10 +147,13 @@ def crop_statistics(image: np.ndarray) -> dict[str, float]:
     depth = near - far
     front = float(np.mean(bright_rows >= near - 0.25 * depth)) if depth > 0 else 1.0
     texture = crop - cv2.GaussianBlur(crop, (0, 0), TEXTURE_SIGMA_PX)
+    cr, cc = round(0.5 * (1.0 - CENTRE_SHARE) * rows), round(0.5 * (1.0 - CENTRE_SHARE) * cols)
+    centre = crop[cr : rows - cr, cc : cols - cc]
     return {
         "background_level": background,
         "object_level": object_level,
         "contrast": object_level - background,
+        "centre_contrast": float(centre.mean()) - background,
         "dark_fraction": float(np.mean(crop < DARK_LEVEL)),
         "speckle_length_range_px": _correlation_length(texture, 0),
         "speckle_length_bearing_px": _correlation_length(texture, 1),

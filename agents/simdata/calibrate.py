@@ -45,7 +45,7 @@ from models.splits import TRAIN, sector_partition
 from models.turntable import Task, TurntableDataset, read_gray
 from sim.appearance import OBJECT_PARAMETERS, SimAppearance
 from sim.catalogue import DEBRIS_NAMES, PLATFORM_NAME, scene_digest
-from sim.crop_statistics import crop_statistics, standardised_distance, summarise
+from sim.crop_statistics import STATISTICS, crop_statistics, standardised_distance, summarise
 
 GLOBAL_SEARCH: dict[str, tuple[float, float]] = {
     "gain_db": (-10.0, 10.0),
@@ -134,6 +134,7 @@ class CalibrationConfig:
         """Hash of everything but the trial and round counts: a rerun with more extends the same studies."""
         search = {k: v for k, v in self.to_json().items() if k not in ("global_trials", "object_trials", "rounds")}
         search["scene"] = scene_digest()  # trials rendered with another geometry are not resumed into this fit
+        search["statistics"] = list(STATISTICS)  # nor trials scored on another set of statistics
         return hashlib.sha256(json.dumps(search, sort_keys=True).encode()).hexdigest()[:16]
 
 
