@@ -19,20 +19,46 @@ def nll(probabilities: np.ndarray, labels: np.ndarray) -> float:
     return float(-np.mean(np.log(np.maximum(picked, 1e-12))))
 
 
-def calibration_error(confidence, correct, bins: int = ECE_BINS) -> float:
-    """Expected calibration error: over equal-width confidence bins, the bin share times
-    |accuracy - mean confidence|."""
+def _checked(confidence, correct) -> tuple[np.ndarray, np.ndarray]:
     confidence = np.asarray(confidence, dtype=np.float64)
     correct = np.asarray(correct, dtype=np.float64)
     if confidence.size == 0 or confidence.shape != correct.shape:
         raise ValueError("confidence and correct must be non-empty and of equal length")
-    index = np.minimum((confidence * bins).astype(int), bins - 1)
+    return confidence, correct
+
+
+def _confidence_bins(confidence: np.ndarray, bins: int) -> np.ndarray:
+    return np.minimum((confidence * bins).astype(int), bins - 1)
+
+
+def calibration_error(confidence, correct, bins: int = ECE_BINS) -> float:
+    """Expected calibration error: over equal-width confidence bins, the bin share times
+    |accuracy - mean confidence|."""
+    confidence, correct = _checked(confidence, correct)
+    index = _confidence_bins(confidence, bins)
     ece = 0.0
     for b in range(bins):
         members = index == b
         if members.any():
             ece += members.mean() * abs(correct[members].mean() - confidence[members].mean())
     return float(ece)
+
+
+def weighted_calibration_errors(confidence, correct, weights: np.ndarray, bins: int = ECE_BINS) -> np.ndarray:
+    """`calibration_error` once per row of ``weights`` (rows, samples): sample i counted
+    ``weights[r, i]`` times, as a bootstrap resample does (a bin's share times its gap is
+    |sum of w (correct - confidence)| over its members, divided by the row's total weight)."""
+    confidence, correct = _checked(confidence, correct)
+    weights = np.asarray(weights, dtype=np.float64)
+    if weights.ndim != 2 or weights.shape[1] != confidence.size or np.any(weights < 0) or np.any(weights.sum(axis=1) <= 0):
+        raise ValueError(f"weights must be (rows, {confidence.size}), non-negative, every row with a positive sum")
+    index = _confidence_bins(confidence, bins)
+    gap = correct - confidence
+    total = np.zeros(weights.shape[0])
+    for b in np.unique(index):
+        members = index == b
+        total += np.abs(weights[:, members] @ gap[members])
+    return total / weights.sum(axis=1)
 
 
 def expected_calibration_error(probabilities: np.ndarray, labels: np.ndarray, bins: int = ECE_BINS) -> float:

@@ -79,7 +79,7 @@ def test_evaluate_smoke(setup):
             assert len(metrics["accuracy_by_observations"]) == 8
             assert metrics["timing_source"] == "live"
             assert 1 <= metrics["mean_observations"] <= 8
-            assert len(metrics["ece_by_observations"]) == 8
+            assert len(metrics["ece_by_observations"]) == 8 and len(metrics["ece_by_observations_ci95"]) == 8
             lo, hi = metrics["final_accuracy_ci95"]
             assert lo <= metrics["final_accuracy"] <= hi
         first = {round(m["accuracy_by_observations"][0], 9) for m in agents.values()}
@@ -95,6 +95,8 @@ def test_evaluate_smoke(setup):
     markdown = (root / "report" / "report.md").read_text()
     assert "Table 1" in markdown and "Table 2" in markdown and "proposed_no_info" in markdown
     assert "## Single look: training beliefs against deployed ones" in markdown
+    low, high = report["conditions"]["clean"]["agents"]["all_views"]["ece_by_observations_ci95"][0]
+    assert f"| clean | {low:.3f}-{high:.3f} |" in markdown
     test_clean = single_look["test"]["clean"]
     assert f"{test_clean['mean_top_probability']:.3f} ({test_clean['accuracy']:.3f})" in markdown
     for plot in ("accuracy_vs_looks.png", "trajectories.png", "timing.png"):

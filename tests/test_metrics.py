@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from models.calibration import calibration_error
+from models.calibration import calibration_error, weighted_calibration_errors
 from agents.evaluation.metrics import (EpisodeLog, accuracy_by_observations, seed_families, seed_spread, steps_to_threshold,
                                       summarize, wilson_interval)
 
@@ -59,6 +59,23 @@ def test_calibration_error():
     assert calibration_error([1.0], [True]) == 0.0  # confidence 1 falls in the top bin
 
 
+def test_weighted_calibration_errors_count_each_sample_its_weight():
+    confidence = [0.9, 0.9, 0.55, 0.55, 0.97]
+    correct = [True, False, True, False, True]
+    weights = np.array([[1, 1, 1, 1, 1], [2, 0, 1, 1, 3], [0, 0, 0, 0, 1]])
+    errors = weighted_calibration_errors(confidence, correct, weights)
+    expanded = [np.repeat(np.asarray(values), row) for values in (confidence, correct) for row in [weights[1]]]
+    assert errors[0] == pytest.approx(calibration_error(confidence, correct))
+    assert errors[1] == pytest.approx(calibration_error(*expanded))
+    assert errors[2] == pytest.approx(0.03)  # one episode at 0.97, right
+
+
+@pytest.mark.parametrize("weights", [np.ones(5), np.ones((2, 4)), -np.ones((1, 5)), np.zeros((1, 5))])
+def test_weighted_calibration_errors_refuse_bad_weights(weights):
+    with pytest.raises(ValueError, match="weights must be"):
+        weighted_calibration_errors([0.9] * 5, [True] * 5, weights)
+
+
 def test_summarize():
     logs = [log(1, [1], path=0.0, decisions=(0.02,)), log(1, [0, 1], path=2.0, decisions=(0.01, 0.03)),
             log(0, [1, 1, 0], path=4.0, decisions=(0.01, 0.01, 0.01)), log(0, [1] * 8, path=10.0)]
@@ -78,6 +95,11 @@ def test_summarize():
     lo, hi = m["final_accuracy_ci95"]
     assert lo < 0.75 < hi
     assert 0.0 <= m["ece_final_belief"] <= 1.0
+    # Every belief puts 0.9 on class 0, so an episode is right iff its label is 0 (the last two) and a
+    # resample of the four one-episode sequences has ECE |k/4 - 0.9|, k the draws of those two:
+    # k = 4 and k = 0 (each 1/16 of resamples) are the 2.5% and 97.5% quantiles.
+    assert m["ece_by_observations"] == pytest.approx([0.4] * 8)
+    assert np.allclose(m["ece_by_observations_ci95"], [[0.1, 0.9]] * 8)
 
 
 def _trained(seed, **changes):

@@ -33,8 +33,8 @@ import numpy as np
 from agents.env import ActiveFLSEnv, EpisodeSpec
 from agents.episode import EpisodeRecord, play_episode
 from agents.evaluation.config import EvaluateConfig
-from agents.evaluation.metrics import (EpisodeLog, frontier_statement, paired_difference, reliability_by_observations,
-                                      seed_spread, summarize)
+from agents.evaluation.metrics import (RELIABILITY_AGENT, EpisodeLog, frontier_statement, paired_difference,
+                                      reliability_by_observations, seed_spread, summarize)
 from agents.evaluation.plots import (plot_accuracy_curves, plot_accuracy_vs_looks, plot_budget_curve, plot_reliability,
                                      plot_timing, plot_trajectories)
 from agents.evaluation.report import render_markdown
@@ -91,8 +91,6 @@ def draw_episodes(table: LookTable, count: int, condition: Condition | float,
 
 FIRST_LOOK = "first_look"
 """Curve point of the frontier: declare after the first look (1 look, the same for every agent)."""
-RELIABILITY_AGENT = "all_views"
-"""Agent whose episodes give the reliability diagrams (it fuses every look, so every n has every episode)."""
 BASELINE_AGENTS = ("greedy_eig", "random", "sweep", "all_views", "pomcp")
 """Agents (and their NAME@VALUE rows) that make up the baselines' accuracy-vs-looks curve."""
 

@@ -12,7 +12,9 @@ Definitions (GUIDE, "Evaluation protocol"):
   sequence; comparisons of two agents are paired (same episodes, the per-episode difference
   resampled by sequence). ``ece_final_belief`` is the expected calibration error of the
   declaring distribution's top probability at the end of each episode, and
-  ``ece_by_observations[n-1]`` the same after min(n, looks) looks.
+  ``ece_by_observations[n-1]`` the same after min(n, looks) looks (``_ci95``: its percentile
+  interval over the same sequence resamples; ECE is biased upwards on few episodes, so the
+  interval says how finely the test set can pin it, not that it is centred on the truth).
 - ``frontier``: the baselines' accuracy-vs-looks curve (upper envelope of their points, linear
   between them) and each agent's accuracy minus the curve at the agent's mean looks, with a
   paired bootstrap interval over sequences (:func:`frontier_statement`).
@@ -27,10 +29,13 @@ from typing import Sequence
 import numpy as np
 
 from models.protocol import NUM_VIEWPOINTS
-from models.calibration import calibration_error
+from models.calibration import calibration_error, weighted_calibration_errors
 
 WILSON_Z_95 = 1.959963984540054
 ACCURACY_THRESHOLD = 0.90
+RELIABILITY_AGENT = "all_views"
+"""Agent whose episodes give the reliability diagrams and the fused belief's ECE intervals in the
+report (it fuses every look, so every n has every episode)."""
 
 
 @dataclass(frozen=True)
@@ -205,13 +210,26 @@ def _median(values: Sequence[float]) -> float | None:
     return float(np.median(values)) if len(values) else None
 
 
+def _beliefs_after(logs: Sequence[EpisodeLog], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Top probability of the declaring distribution after min(n, looks) looks, and whether its class is right."""
+    beliefs = [log.beliefs[min(n, log.looks) - 1] for log in logs]
+    return (np.array([float(np.max(b)) for b in beliefs]),
+            np.array([int(np.argmax(b)) == log.label for b, log in zip(beliefs, logs)], dtype=np.float64))
+
+
 def ece_by_observations(logs: Sequence[EpisodeLog], max_looks: int = NUM_VIEWPOINTS) -> list[float]:
     """ECE of the declaring distribution after min(n, looks) looks, n = 1..max_looks."""
+    return [calibration_error(*_beliefs_after(logs, n)) for n in range(1, max_looks + 1)]
+
+
+def ece_by_observations_interval(logs: Sequence[EpisodeLog], weights: np.ndarray,
+                                 max_looks: int = NUM_VIEWPOINTS) -> list[list[float]]:
+    """Percentile 95% interval of each `ece_by_observations` value over the bootstrap resamples
+    ``weights`` (`sequence_bootstrap_weights`): how far the test set's sequences pin the ECE."""
     out = []
     for n in range(1, max_looks + 1):
-        beliefs = [log.beliefs[min(n, log.looks) - 1] for log in logs]
-        out.append(calibration_error([float(np.max(b)) for b in beliefs],
-                                     [int(np.argmax(b)) == log.label for b, log in zip(beliefs, logs)]))
+        errors = weighted_calibration_errors(*_beliefs_after(logs, n), weights)
+        out.append([float(np.quantile(errors, 0.025)), float(np.quantile(errors, 0.975))])
     return out
 
 
@@ -221,9 +239,7 @@ def reliability_by_observations(logs: Sequence[EpisodeLog], bins: int = 10,
     confidence bin of the declaring distribution after min(n, looks) looks."""
     out = []
     for n in range(1, max_looks + 1):
-        beliefs = [log.beliefs[min(n, log.looks) - 1] for log in logs]
-        confidence = np.array([float(np.max(b)) for b in beliefs])
-        right = np.array([int(np.argmax(b)) == log.label for b, log in zip(beliefs, logs)], dtype=np.float64)
+        confidence, right = _beliefs_after(logs, n)
         index = np.minimum((confidence * bins).astype(int), bins - 1)
         out.append([[float(confidence[index == b].mean()), float(right[index == b].mean()), int((index == b).sum())]
                     for b in range(bins) if (index == b).any()])
@@ -258,6 +274,7 @@ def summarize(logs: Sequence[EpisodeLog], step_ms: Sequence[float], episode_ms: 
         "accuracy_by_observations": curve.tolist(),
         "accuracy_by_observations_ci95": [[float(a), float(b)] for a, b in zip(lo, hi)],
         "ece_by_observations": ece_by_observations(logs),
+        "ece_by_observations_ci95": ece_by_observations_interval(logs, weights),
         "steps_to_90": steps_to_threshold(curve),
         "mean_observations": float(np.mean([log.looks for log in logs])),
         "mean_path_length_m": float(np.mean([log.path_length_m for log in logs])),

@@ -3,7 +3,7 @@ looks, ablations), rendered from ``report.json``'s dictionary."""
 
 from __future__ import annotations
 
-from agents.evaluation.metrics import seed_families
+from agents.evaluation.metrics import RELIABILITY_AGENT, seed_families
 from models.protocol import NUM_VIEWPOINTS
 
 DEFAULT_AGENTS = ("proposed", "model_free", "greedy_eig", "random", "sweep", "all_views")
@@ -161,6 +161,15 @@ def render_markdown(report: dict) -> str:
         for name, m in block["agents"].items():
             if "ece_by_observations" in m:
                 lines.append(f"| {condition} | {name} | " + " | ".join(f"{a:.3f}" for a in m["ece_by_observations"]) + " |")
+    intervals = {c: b["agents"][RELIABILITY_AGENT]["ece_by_observations_ci95"] for c, b in conditions.items()
+                 if "ece_by_observations_ci95" in b["agents"].get(RELIABILITY_AGENT, {})}
+    if intervals:
+        lines += ["", f"{RELIABILITY_AGENT}: 95% interval of each value above, bootstrap over sequences "
+                      "(how finely the test sequences pin the ECE):", "",
+                  "| condition | " + " | ".join(str(n) for n in range(1, NUM_VIEWPOINTS + 1)) + " |",
+                  "| --- | " + " | ".join("---" for _ in range(NUM_VIEWPOINTS)) + " |"]
+        for condition, rows in intervals.items():
+            lines.append(f"| {condition} | " + " | ".join(f"{lo:.3f}-{hi:.3f}" for lo, hi in rows) + " |")
     lines += _frontier_lines(report)
     lines += _paired_lines(report)
     lines += _seed_lines(report)
