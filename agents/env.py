@@ -38,13 +38,13 @@ class RewardWeights:
 
     ``wrong`` and ``look`` were chosen on training-sector episodes by ``active-fls choose-reward``
     (agents/training/reward_search.py; grid look 0.003-0.1 x wrong -1, -3, three seeds each) on
-    the demo's CNN: the eligible candidate with the largest frontier D, +0.019 (look 0.05 gave
-    +0.023 but fell 0.6 points below all_views' accuracy perturbed, outside the 0.5 margin).
+    the demo's 4-fold CNN: the eligible candidate with the largest mean frontier D, +0.017 (look
+    0.05 and 0.1 gave more but fell over 0.5 points below all_views' accuracy in some condition).
     """
 
     correct: float = 1.0
     """R_class when the declared class is right."""
-    wrong: float = -3.0
+    wrong: float = -1.0
     """R_class when the declared class is wrong."""
     move_per_m: float = 0.004
     """lambda_1: cost per metre of arc travelled on the viewpoint circle."""
