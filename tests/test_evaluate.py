@@ -155,6 +155,25 @@ def test_threshold_rows_and_pareto_plot(setup):
         EvaluateConfig(stop_confidences=(0.0,))
 
 
+def test_pomcp_budgets_are_compared_pairwise_on_the_same_episodes(setup):
+    root, table, _ = setup
+    config = EvaluateConfig(agents=("sweep",), out_dir=root / "budgets", episodes=24, conditions=("clean",),
+                            live_timing_episodes=0, pomcp_budgets=("4", "16", "2"))
+    report = evaluate(config, table=table)
+    agents = report["conditions"]["clean"]["agents"]
+    pairs = report["conditions"]["clean"]["pomcp_budget_paired"]
+    assert list(pairs) == ["pomcp@16 - pomcp@4", "pomcp@2 - pomcp@16"]  # the given order, not sorted
+    for pair, entry in pairs.items():
+        high, low = pair.split(" - ")
+        assert entry["accuracy"]["difference"] == pytest.approx(
+            agents[high]["final_accuracy"] - agents[low]["final_accuracy"])
+        assert entry["mean_observations"]["difference"] == pytest.approx(
+            agents[high]["mean_observations"] - agents[low]["mean_observations"])
+        assert entry["accuracy"]["ci"][0] <= entry["accuracy"]["ci"][1]
+    markdown = (root / "budgets" / "report.md").read_text()
+    assert "| clean | pomcp@16 - pomcp@4 |" in markdown
+
+
 def test_cli_defaults():
     parser = argparse.ArgumentParser()
     evaluate_command.register(parser.add_subparsers())

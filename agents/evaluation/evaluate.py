@@ -232,6 +232,16 @@ def _comparisons(config: EvaluateConfig, c_key: int, agents: dict[str, Agent], s
                     "mean_observations": paired_difference(looks["proposed"], looks[other], groups,
                                                            np.random.default_rng([config.seed, c_key, 5]))}
             for other in agents if other != "proposed"}
+    # POMCP's budgets in the order given (the budget plot's order), each against the one before it on
+    # the same episodes: whether a larger budget changes its accuracy beyond what the sequences resolve
+    budgets = [name for name in config.budget_agents if name in agents]
+    if len(budgets) > 1:
+        block["pomcp_budget_paired"] = {
+            f"{high} - {low}": {"accuracy": paired_difference(correct[high], correct[low], groups,
+                                                              np.random.default_rng([config.seed, c_key, 6])),
+                                "mean_observations": paired_difference(looks[high], looks[low], groups,
+                                                                       np.random.default_rng([config.seed, c_key, 7]))}
+            for low, high in zip(budgets, budgets[1:])}
     return block, None if statement is None else statement["agents"]
 
 

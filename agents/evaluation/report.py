@@ -82,6 +82,21 @@ def _paired_lines(report: dict) -> list[str]:
     return lines
 
 
+def _budget_lines(report: dict) -> list[str]:
+    blocks = {c: b["pomcp_budget_paired"] for c, b in report["conditions"].items() if "pomcp_budget_paired" in b}
+    if not blocks:
+        return []
+    lines = ["", "## POMCP budgets: each budget minus the one before it (same episodes, bootstrap over sequences)", "",
+             "| condition | budgets | accuracy difference [95% CI] | looks difference [95% CI] |",
+             "| --- | --- | --- | --- |"]
+    for condition, pairs in blocks.items():
+        for pair, d in pairs.items():
+            a, m = d["accuracy"], d["mean_observations"]
+            lines.append(f"| {condition} | {pair} | {a['difference']:+.4f} [{a['ci'][0]:+.4f}, {a['ci'][1]:+.4f}] | "
+                         f"{m['difference']:+.2f} [{m['ci'][0]:+.2f}, {m['ci'][1]:+.2f}] |")
+    return lines
+
+
 def _fusion_lines(protocol: dict) -> list[str]:
     record = protocol.get("fusion")
     if not record or "candidates" not in record:
@@ -172,6 +187,7 @@ def render_markdown(report: dict) -> str:
             lines.append(f"| {condition} | " + " | ".join(f"{lo:.3f}-{hi:.3f}" for lo, hi in rows) + " |")
     lines += _frontier_lines(report)
     lines += _paired_lines(report)
+    lines += _budget_lines(report)
     lines += _seed_lines(report)
     lines += _fusion_lines(protocol)
     lines += _single_look_lines(protocol)
