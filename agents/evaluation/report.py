@@ -67,33 +67,20 @@ def _frontier_lines(report: dict) -> list[str]:
     return lines
 
 
-def _paired_lines(report: dict) -> list[str]:
-    blocks = {c: b["paired_vs_proposed"] for c, b in report["conditions"].items() if "paired_vs_proposed" in b}
+def _paired_table(report: dict, key: str, title: str, column: str, digits: int) -> list[str]:
+    """A table of paired differences (accuracy and looks, each with its interval) stored per
+    condition under ``key``: {row name: {"accuracy": ..., "mean_observations": ...}}."""
+    blocks = {c: b[key] for c, b in report["conditions"].items() if key in b}
     if not blocks:
         return []
-    lines = ["", "## Paired differences: proposed minus each agent (same episodes, bootstrap over sequences)", "",
-             "| condition | other agent | accuracy difference [95% CI] | looks difference [95% CI] |",
+    lines = ["", f"## {title} (same episodes, bootstrap over sequences)", "",
+             f"| condition | {column} | accuracy difference [95% CI] | looks difference [95% CI] |",
              "| --- | --- | --- | --- |"]
-    for condition, others in blocks.items():
-        for name, d in others.items():
+    for condition, rows in blocks.items():
+        for name, d in rows.items():
             a, m = d["accuracy"], d["mean_observations"]
-            lines.append(f"| {condition} | {name} | {a['difference']:+.3f} [{a['ci'][0]:+.3f}, {a['ci'][1]:+.3f}] | "
-                         f"{m['difference']:+.2f} [{m['ci'][0]:+.2f}, {m['ci'][1]:+.2f}] |")
-    return lines
-
-
-def _budget_lines(report: dict) -> list[str]:
-    blocks = {c: b["pomcp_budget_paired"] for c, b in report["conditions"].items() if "pomcp_budget_paired" in b}
-    if not blocks:
-        return []
-    lines = ["", "## POMCP budgets: each budget minus the one before it (same episodes, bootstrap over sequences)", "",
-             "| condition | budgets | accuracy difference [95% CI] | looks difference [95% CI] |",
-             "| --- | --- | --- | --- |"]
-    for condition, pairs in blocks.items():
-        for pair, d in pairs.items():
-            a, m = d["accuracy"], d["mean_observations"]
-            lines.append(f"| {condition} | {pair} | {a['difference']:+.4f} [{a['ci'][0]:+.4f}, {a['ci'][1]:+.4f}] | "
-                         f"{m['difference']:+.2f} [{m['ci'][0]:+.2f}, {m['ci'][1]:+.2f}] |")
+            lines.append(f"| {condition} | {name} | {a['difference']:+.{digits}f} [{a['ci'][0]:+.{digits}f}, "
+                         f"{a['ci'][1]:+.{digits}f}] | {m['difference']:+.2f} [{m['ci'][0]:+.2f}, {m['ci'][1]:+.2f}] |")
     return lines
 
 
@@ -186,8 +173,10 @@ def render_markdown(report: dict) -> str:
         for condition, rows in intervals.items():
             lines.append(f"| {condition} | " + " | ".join(f"{lo:.3f}-{hi:.3f}" for lo, hi in rows) + " |")
     lines += _frontier_lines(report)
-    lines += _paired_lines(report)
-    lines += _budget_lines(report)
+    lines += _paired_table(report, "paired_vs_proposed", "Paired differences: proposed minus each agent",
+                           "other agent", 3)
+    lines += _paired_table(report, "pomcp_budget_paired", "POMCP budgets: each budget minus the one before it",
+                           "budgets", 4)
     lines += _seed_lines(report)
     lines += _fusion_lines(protocol)
     lines += _single_look_lines(protocol)
