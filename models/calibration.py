@@ -27,7 +27,8 @@ def _checked(confidence, correct) -> tuple[np.ndarray, np.ndarray]:
     return confidence, correct
 
 
-def _confidence_bins(confidence: np.ndarray, bins: int) -> np.ndarray:
+def confidence_bins(confidence: np.ndarray, bins: int) -> np.ndarray:
+    """Index of each confidence's equal-width bin (confidence 1 falls in the top one)."""
     return np.minimum((confidence * bins).astype(int), bins - 1)
 
 
@@ -35,7 +36,7 @@ def calibration_error(confidence, correct, bins: int = ECE_BINS) -> float:
     """Expected calibration error: over equal-width confidence bins, the bin share times
     |accuracy - mean confidence|."""
     confidence, correct = _checked(confidence, correct)
-    index = _confidence_bins(confidence, bins)
+    index = confidence_bins(confidence, bins)
     ece = 0.0
     for b in range(bins):
         members = index == b
@@ -52,7 +53,7 @@ def weighted_calibration_errors(confidence, correct, weights: np.ndarray, bins: 
     weights = np.asarray(weights, dtype=np.float64)
     if weights.ndim != 2 or weights.shape[1] != confidence.size or np.any(weights < 0) or np.any(weights.sum(axis=1) <= 0):
         raise ValueError(f"weights must be (rows, {confidence.size}), non-negative, every row with a positive sum")
-    index = _confidence_bins(confidence, bins)
+    index = confidence_bins(confidence, bins)
     gap = correct - confidence
     total = np.zeros(weights.shape[0])
     for b in np.unique(index):

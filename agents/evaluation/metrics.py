@@ -29,7 +29,7 @@ from typing import Sequence
 import numpy as np
 
 from models.protocol import NUM_VIEWPOINTS
-from models.calibration import calibration_error, weighted_calibration_errors
+from models.calibration import calibration_error, confidence_bins, weighted_calibration_errors
 
 WILSON_Z_95 = 1.959963984540054
 ACCURACY_THRESHOLD = 0.90
@@ -240,7 +240,7 @@ def reliability_by_observations(logs: Sequence[EpisodeLog], bins: int = 10,
     out = []
     for n in range(1, max_looks + 1):
         confidence, right = _beliefs_after(logs, n)
-        index = np.minimum((confidence * bins).astype(int), bins - 1)
+        index = confidence_bins(confidence, bins)
         out.append([[float(confidence[index == b].mean()), float(right[index == b].mean()), int((index == b).sum())]
                     for b in range(bins) if (index == b).any()])
     return out
