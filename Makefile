@@ -40,8 +40,12 @@ data-link:
 test: setup
 	$(PY) -m pytest -q
 
+# The demo's policies and evaluation episodes run as tasks on this many worker processes (the same
+# results as one process).
+WORKERS ?= $(shell nproc 2>/dev/null || echo 1)
+
 demo: setup
-	$(VENV)/bin/active-fls demo
+	$(VENV)/bin/active-fls demo --workers $(WORKERS)
 
 clean:
 	rm -rf $(VENV) runs build *.egg-info

@@ -11,6 +11,9 @@ order::
 
 - :class:`LocalExecutor` calls ``fn`` in this process, one task after another: the default, and
   it needs no Ray.
+- :class:`ProcessExecutor` (``local`` with ``workers`` > 1) runs up to ``workers`` tasks at once
+  in fresh worker processes of this machine (the standard library's process pool, spawned, one
+  thread each): all cores of one machine without Ray. ``shared`` is sent to each worker once.
 - :class:`RayExecutor` submits one Ray task per item (``num_cpus=1``), at most ``workers`` in
   flight. ``shared`` (a look table, CNN weights, a config) is put into Ray's object store once
   and every task receives it from there; a worker process that dies mid-task is replaced and
@@ -27,8 +30,11 @@ Ray is imported only when a :class:`RayExecutor` starts.
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
 import os
 import socket
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -42,7 +48,8 @@ TASK_RETRIES = 3
 
 
 class ExecutorError(ValueError):
-    """An executor cannot start (Ray missing, cluster unreachable); the message says which."""
+    """An executor cannot start (Ray missing, cluster unreachable) or lost a worker process; the
+    message says which."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,12 +57,13 @@ class ExecutorSpec:
     """Which executor to use (the CLI's ``--executor`` and ``--ray-address``)."""
 
     kind: str = "local"
-    """``local`` (this process) or ``ray``."""
+    """``local`` (this machine: this process, or ``workers`` worker processes) or ``ray``."""
     address: str | None = None
     """Ray cluster to join: None starts a local Ray with this machine's cores; ``auto`` joins the
     cluster running on this machine; ``HOST:PORT`` or ``ray://HOST:PORT`` a remote one."""
     workers: int | None = None
-    """At most this many tasks at once (None: as many as the cluster has CPUs)."""
+    """At most this many tasks at once. ``local``: None or 1 runs them in this process, more in
+    that many worker processes. ``ray``: None means as many as the cluster has CPUs."""
     num_cpus: int | None = None
     """CPUs of a local Ray started here (None: all of this machine's); ignored with ``address``."""
 
@@ -105,6 +113,74 @@ class LocalExecutor(Executor):
             for task, weight in zip(tasks, weights):
                 results.append(fn(shared, task))
                 bar.update(weight)
+        return results
+
+
+_worker_shared: Any = None
+"""A :class:`ProcessExecutor` worker's copy of ``shared`` (set once, by :func:`_start_worker`)."""
+
+
+def _start_worker(shared: Any) -> None:
+    """Worker initialiser: keep ``shared``; one thread per worker, as a Ray task with one CPU has
+    (several workers on the cores of one machine must not each start a thread per core)."""
+    global _worker_shared
+    _worker_shared = shared
+    import cv2
+
+    from models.threads import set_torch_threads
+
+    cv2.setNumThreads(1)
+    set_torch_threads(1)
+
+
+def _run_in_worker(fn: Callable[[Any, Any], Any], task: Any) -> Any:
+    return fn(_worker_shared, task)
+
+
+class ProcessExecutor(Executor):
+    """Up to ``workers`` tasks at once in worker processes of this machine; results in task order.
+
+    Workers are spawned (not forked: torch and MuJoCo hold threads and locks a fork would copy
+    half-way) for each :meth:`map` and receive ``shared`` once, pickled, in their initialiser, so
+    ``fn`` and the tasks must be picklable by reference (module-level functions), as for Ray.
+    A failing task stops the map: queued tasks are cancelled and its exception is raised. There
+    is no retry (Ray's executor retries a dead worker's task): a worker that dies ends the map with
+    an :class:`ExecutorError`; finished tasks' files stay on disk, so a rerun resumes.
+    """
+
+    def __init__(self, workers: int) -> None:
+        if workers < 2:
+            raise ValueError(f"a process pool needs at least 2 workers, got {workers} (1: LocalExecutor)")
+        self.workers = workers
+
+    def map(self, fn, tasks, shared=None, *, desc="tasks", weights=None, unit="task", initial=0, progress=True):
+        weights = [1] * len(tasks) if weights is None else list(weights)
+        results: list = [None] * len(tasks)
+        if not tasks:
+            return results
+        pool = ProcessPoolExecutor(max_workers=min(self.workers, len(tasks)),
+                                   mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_start_worker, initargs=(shared,))
+        try:
+            with _progress(initial + sum(weights), initial, desc, unit, progress) as bar:
+                pending = {pool.submit(_run_in_worker, fn, task): index for index, task in enumerate(tasks)}
+                while pending:
+                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for future in done:
+                        index = pending.pop(future)
+                        results[index] = future.result()
+                        bar.update(weights[index])
+        except BrokenProcessPool as error:
+            raise ExecutorError(f"a worker process died ({error}); what finished is on disk: run the "
+                                "command again to resume") from None
+        except BaseException:
+            # a task failed or the run was interrupted: drop the queue and stop the running tasks
+            # now, as Ray's executor does, rather than wait for them (the pool has no public kill)
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.terminate()
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
         return results
 
 
@@ -203,6 +279,8 @@ class RayExecutor(Executor):
 
 
 def make_executor(spec: ExecutorSpec | None = None) -> Executor:
-    """The executor of ``spec`` (default: local)."""
+    """The executor of ``spec`` (default: local, in this process)."""
     spec = spec or ExecutorSpec()
-    return RayExecutor(spec) if spec.kind == "ray" else LocalExecutor()
+    if spec.kind == "ray":
+        return RayExecutor(spec)
+    return ProcessExecutor(spec.workers) if (spec.workers or 1) > 1 else LocalExecutor()

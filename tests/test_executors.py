@@ -1,14 +1,15 @@
-"""The executor seam without Ray: task order, progress, clear errors, the folder lock."""
+"""The executor seam without Ray: task order, worker processes, clear errors, the folder lock."""
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 
 import pytest
 
 from agents.cli import main
-from agents.executors import ExecutorError, ExecutorSpec, LocalExecutor, make_executor
+from agents.executors import ExecutorError, ExecutorSpec, LocalExecutor, ProcessExecutor, make_executor
 from agents.simdata.config import SyntheticConfig
 from agents.simdata.synthetic import generate
 from models.io import FolderLockedError, LOCK_NAME, exclusive_lock
@@ -32,11 +33,58 @@ def test_local_executor_returns_results_in_task_order():
         assert executor.map(_square, [3, 1, 2], shared=10, progress=False) == [19, 11, 14]
 
 
-def test_bad_executor_flags_are_refused():
+def _square_and_pid(offset, task):
+    return task * task + offset, os.getpid()
+
+
+def _fail_on_two(offset, task):
+    if task == 2:
+        raise ValueError(f"task {task} is bad")
+    return task
+
+
+def _die(offset, task):
+    os._exit(3)  # as an out-of-memory kill would: no exception, the process is gone
+
+
+def test_worker_processes_return_results_in_task_order_with_shared_sent_once():
+    with make_executor(ExecutorSpec("local", workers=2)) as executor:
+        assert isinstance(executor, ProcessExecutor) and executor.workers == 2
+        results = executor.map(_square_and_pid, [3, 1, 2, 0, 5], shared=10, progress=False)
+    assert [value for value, _ in results] == [19, 11, 14, 10, 35]
+    pids = {pid for _, pid in results}
+    assert os.getpid() not in pids and 1 <= len(pids) <= 2
+
+
+def test_a_failing_task_in_a_worker_process_raises_its_own_error():
+    with pytest.raises(ValueError, match="task 2 is bad"):
+        ProcessExecutor(2).map(_fail_on_two, [0, 1, 2, 3], progress=False)
+
+
+def test_a_worker_process_that_dies_is_one_clear_error():
+    with pytest.raises(ExecutorError, match="a worker process died.*run the command again"):
+        ProcessExecutor(2).map(_die, [0, 1], progress=False)
+
+
+def test_a_set_made_on_2_worker_processes_equals_the_one_made_in_this_process(tmp_path):
+    generate(TINY, tmp_path / "local", progress=False)
+    with make_executor(ExecutorSpec("local", workers=2)) as executor:
+        generate(TINY, tmp_path / "workers", progress=False, executor=executor)
+    reference = _files(tmp_path / "local")
+    assert len([name for name in reference if name.endswith(".png")]) == 4 * 6
+    assert _files(tmp_path / "workers") == reference
+
+
+def test_bad_executor_flags_are_refused(capsys):
     with pytest.raises(ValueError, match="unknown executor"):
         ExecutorSpec("dask")
     with pytest.raises(ValueError, match="--ray-address needs --executor ray"):
         ExecutorSpec("local", address="auto")
+    with pytest.raises(ValueError, match="workers must be >= 1, got 0"):
+        ExecutorSpec("local", workers=0)
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--workers", "0", "--out", "unused"])
+    assert "--workers" in capsys.readouterr().err
 
 
 def test_executor_ray_without_ray_installed_names_the_problem(tmp_path, monkeypatch, capsys):

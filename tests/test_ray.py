@@ -1,4 +1,5 @@
-"""The Ray executor on a local Ray of 2 CPUs: the same bytes as one process, worker faults."""
+"""The Ray executor on a local Ray of 2 CPUs: the same bytes as one process, worker faults; the
+evaluation and policy checks also run on 2 local worker processes (ProcessExecutor)."""
 
 from __future__ import annotations
 
@@ -123,7 +124,11 @@ def _without_timings(report: dict) -> dict:
     return report
 
 
-def test_evaluate_sharded_over_ray_workers_gives_the_local_report(tmp_path, local_ray):
+SHARDED = [ExecutorSpec("ray"), ExecutorSpec("local", workers=2)]
+
+
+@pytest.mark.parametrize("spec", SHARDED, ids=["ray", "processes"])
+def test_evaluate_sharded_over_workers_gives_the_local_report(tmp_path, local_ray, spec):
     from agents.evaluation.evaluate import EvaluateConfig, evaluate
     from agents.training.config import TrainConfig
     from agents.training.ppo import train_policy
@@ -136,14 +141,15 @@ def test_evaluate_sharded_over_ray_workers_gives_the_local_report(tmp_path, loca
                           policy_dirs=(("proposed", policy),), live_timing_episodes=0, warmup_episodes=2,
                           episodes_per_task=25)
     local = evaluate(replace(base, out_dir=tmp_path / "local"), table=table)
-    with make_executor(ExecutorSpec("ray")) as executor:
-        sharded = evaluate(replace(base, out_dir=tmp_path / "ray"), table=table, executor=executor)
-    on_disk = json.loads((tmp_path / "ray" / "report.json").read_text())
+    with make_executor(spec) as executor:
+        sharded = evaluate(replace(base, out_dir=tmp_path / "sharded"), table=table, executor=executor)
+    on_disk = json.loads((tmp_path / "sharded" / "report.json").read_text())
     assert _without_timings(on_disk) == _without_timings(sharded) == _without_timings(local)
     assert local["conditions"]["clean"]["agents"]["proposed"]["episodes"] == 60
 
 
-def test_policies_trained_as_ray_tasks_equal_the_local_ones(tmp_path, local_ray):
+@pytest.mark.parametrize("spec", SHARDED, ids=["ray", "processes"])
+def test_policies_trained_as_tasks_on_workers_equal_the_local_ones(tmp_path, local_ray, spec):
     import torch
     from sb3_contrib import MaskablePPO
 
@@ -159,8 +165,8 @@ def test_policies_trained_as_ray_tasks_equal_the_local_ones(tmp_path, local_ray)
         return [replace(base, seed=seed, out_dir=root / f"seed{seed}") for seed in (0, 1)]
 
     local = train_policies(configs(tmp_path / "local"), table=table)
-    with make_executor(ExecutorSpec("ray")) as executor:
-        remote = train_policies(configs(tmp_path / "ray"), table=table, executor=executor)
+    with make_executor(spec) as executor:
+        remote = train_policies(configs(tmp_path / "workers"), table=table, executor=executor)
     params = [[MaskablePPO.load(folder / "policy.zip", device="cpu").policy.state_dict() for folder in run]
               for run in (local, remote)]
     for mine, theirs in zip(*params):

@@ -39,9 +39,14 @@ def add_cnn_dir(parser: argparse.ArgumentParser) -> None:
 
 
 def add_executor(parser: argparse.ArgumentParser) -> None:
-    """``--executor local|ray`` and ``--ray-address`` (agents/executors.py) of the long commands."""
+    """``--executor local|ray``, ``--workers`` and ``--ray-address`` (agents/executors.py) of the long
+    commands."""
     parser.add_argument("--executor", choices=("local", "ray"), default="local",
-                        help="run the tasks in this process, or on Ray")
+                        help="run the tasks on this machine (see --workers), or on Ray")
+    parser.add_argument("--workers", type=number(int, 1), default=None, metavar="N",
+                        help="at most N tasks at once: with --executor local, N > 1 runs them in N worker "
+                             "processes of this machine (default: 1, in this process); with ray, at most N in "
+                             "flight (default: one per cluster CPU)")
     parser.add_argument("--ray-address", default=None, metavar="ADDR",
                         help="with --executor ray: cluster to join (auto: the one running on this machine; "
                              "HOST:PORT or ray://HOST:PORT); None: start a local Ray with this machine's cores")
@@ -51,7 +56,7 @@ def make_executor(args: argparse.Namespace):
     """The executor the flags of :func:`add_executor` ask for (a context manager)."""
     from agents.executors import ExecutorSpec, make_executor as make  # local: --help stays fast
 
-    return make(ExecutorSpec(args.executor, address=args.ray_address))
+    return make(ExecutorSpec(args.executor, address=args.ray_address, workers=args.workers))
 
 
 def number(kind: type = float, low: float | None = None, high: float | None = None, *,
