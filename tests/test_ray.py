@@ -173,3 +173,14 @@ def test_policies_trained_as_tasks_on_workers_equal_the_local_ones(tmp_path, loc
         assert mine.keys() == theirs.keys()
         assert all(torch.equal(mine[key], theirs[key]) for key in mine)
     assert not all(torch.equal(params[0][0][key], params[0][1][key]) for key in params[0][0])  # seeds differ
+
+
+def test_bench_scale_renders_the_same_set_on_every_executor(local_ray):
+    from agents.simdata.scale_bench import bench_scale
+
+    figures = bench_scale(replace(TINY, per_object=1, frames=2))
+    assert figures["identical_to_local"] is True
+    assert figures["frames"] == 2 * 1 * 2 and figures["tasks"] == 2
+    for key in ("local_fps", "processes_2_workers_fps", "ray_1_worker_fps", "ray_2_workers_fps"):
+        assert figures[key] > 0
+    assert figures["speedup_2_processes"] == round(figures["processes_2_workers_fps"] / figures["local_fps"], 3)

@@ -24,7 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
-    parser = bench_subparsers.add_parser("scale", help="make-synthetic frames/s: one process, Ray on 1 and 2 workers")
+    parser = bench_subparsers.add_parser("scale", help="make-synthetic frames/s: one process, 2 worker processes, Ray on 1 and 2 workers")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the figures here")
     parser.add_argument("--per-object", type=COUNT, default=1, help="scene draws (tasks) per object")
     parser.add_argument("--frames", type=number(int, 2), default=48, help="looks per sequence (frames per task)")

@@ -1,12 +1,15 @@
-"""``bench scale``: frames per second of making a synthetic set in one process and on Ray.
+"""``bench scale``: frames per second of making a synthetic set in one process, on 2 local worker
+processes and on Ray.
 
 The same set (``per_object`` draws of every catalogue object, ``frames`` looks each: one task per
-sequence) is rendered three times into fresh folders: by :class:`agents.executors.LocalExecutor`
-in this process, then on Ray with at most 1 and at most 2 tasks in flight. Ray's workers are
+sequence) is rendered four times into fresh folders: by :class:`agents.executors.LocalExecutor`
+in this process, by :class:`agents.executors.ProcessExecutor` on 2 worker processes (timed with
+their start-up, which every command pays once per map), then on Ray with at most 1 and at most 2
+tasks in flight. Ray's workers are
 started and warmed up (modules imported, one tiny set rendered) before timing, so the figures
 are steady-state throughput; the start-up is reported apart (``ray_start_s``). The per-task
 overhead is the extra wall time per no-op task of a Ray round trip (one in flight) over a call
-in this process. Every Ray-made set is checked to be byte-identical to the local one.
+in this process. Every set made elsewhere is checked to be byte-identical to the local one.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from agents.executors import ExecutorSpec, LocalExecutor, RayExecutor
+from agents.executors import ExecutorSpec, LocalExecutor, ProcessExecutor, RayExecutor
 from agents.simdata.config import SyntheticConfig
 from agents.simdata.synthetic import generate
 
@@ -52,6 +55,7 @@ def bench_scale(config: SyntheticConfig, ray_address: str | None = None, num_cpu
         root = Path(tmp)
         local = LocalExecutor()
         local_fps = _fps(config, root / "local", local)
+        processes_fps = _fps(config, root / "processes", ProcessExecutor(2))
         started = time.perf_counter()
         spec = ExecutorSpec("ray", address=ray_address, num_cpus=None if ray_address else num_cpus)
         with RayExecutor(spec) as ray_all:
@@ -68,9 +72,11 @@ def bench_scale(config: SyntheticConfig, ray_address: str | None = None, num_cpu
             nodes = sum(1 for node in ray.nodes() if node["Alive"])
             cluster_cpus = int(ray.cluster_resources().get("CPU", 0))
         reference = _pngs(root / "local")
-        identical = _pngs(root / "ray1") == reference and _pngs(root / "ray2") == reference
+        identical = all(_pngs(root / name) == reference for name in ("processes", "ray1", "ray2"))
     return {
         "local_fps": round(local_fps, 2),
+        "processes_2_workers_fps": round(processes_fps, 2),
+        "speedup_2_processes": round(processes_fps / local_fps, 3),
         "ray_1_worker_fps": round(ray_1_fps, 2),
         "ray_2_workers_fps": round(ray_2_fps, 2),
         "speedup_2_workers": round(ray_2_fps / local_fps, 3),
