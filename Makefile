@@ -9,6 +9,11 @@ DATA_LINK := data/marine-debris-turntable
 
 .PHONY: setup test demo data-link system-packages clean
 
+# Worker processes of `make test` (pytest-xdist, one test file per worker at a time, so a file's
+# module fixtures are built once) and of `make demo` (its policies and evaluation episodes; the
+# same results as one process).
+WORKERS ?= $(shell nproc 2>/dev/null || echo 1)
+
 setup: $(STAMP) data-link system-packages
 
 # The viewer test (tests/test_viewer.py) runs rerun's web viewer in Debian's chromium and reads the
@@ -38,11 +43,7 @@ data-link:
 	fi
 
 test: setup
-	$(PY) -m pytest -q
-
-# The demo's policies and evaluation episodes run as tasks on this many worker processes (the same
-# results as one process).
-WORKERS ?= $(shell nproc 2>/dev/null || echo 1)
+	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile
 
 demo: setup
 	$(VENV)/bin/active-fls demo --workers $(WORKERS)
