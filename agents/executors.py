@@ -33,9 +33,9 @@ import dataclasses
 import multiprocessing
 import os
 import socket
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from collections.abc import Callable, Sequence
 from typing import Any
 
 from tqdm.auto import tqdm
@@ -54,7 +54,7 @@ class ExecutorError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class ExecutorSpec:
-    """Which executor to use (the CLI's ``--executor`` and ``--ray-address``)."""
+    """Which executor to use (the CLI's ``--executor``, ``--workers`` and ``--ray-address``)."""
 
     kind: str = "local"
     """``local`` (this machine: this process, or ``workers`` worker processes) or ``ray``."""
@@ -176,7 +176,7 @@ class ProcessExecutor(Executor):
         except BaseException:
             # a task failed or the run was interrupted: drop the queue and stop the running tasks
             # now, as Ray's executor does, rather than wait for them (the pool has no public kill)
-            for process in list(getattr(pool, "_processes", {}).values()):
+            for process in list((getattr(pool, "_processes", None) or {}).values()):
                 process.terminate()
             raise
         finally:

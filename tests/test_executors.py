@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import sys
 import threading
+import time
 
 import pytest
 
@@ -43,6 +44,13 @@ def _fail_on_two(offset, task):
     return task
 
 
+def _sleep_or_fail(offset, task):
+    if task == "fail":
+        time.sleep(1.0)
+        raise ValueError("task fail is bad")
+    time.sleep(120.0)
+
+
 def _die(offset, task):
     os._exit(3)  # as an out-of-memory kill would: no exception, the process is gone
 
@@ -59,6 +67,13 @@ def test_worker_processes_return_results_in_task_order_with_shared_sent_once():
 def test_a_failing_task_in_a_worker_process_raises_its_own_error():
     with pytest.raises(ValueError, match="task 2 is bad"):
         ProcessExecutor(2).map(_fail_on_two, [0, 1, 2, 3], progress=False)
+
+
+def test_a_failing_task_stops_the_running_ones_instead_of_waiting_for_them():
+    started = time.monotonic()
+    with pytest.raises(ValueError, match="task fail is bad"):
+        ProcessExecutor(2).map(_sleep_or_fail, ["sleep", "fail"], progress=False)
+    assert time.monotonic() - started < 60.0  # the sleeping task (120 s) was terminated
 
 
 def test_a_worker_process_that_dies_is_one_clear_error():
