@@ -62,6 +62,22 @@ def weighted_calibration_errors(confidence, correct, weights: np.ndarray, bins: 
     return total / weights.sum(axis=1)
 
 
+def calibrated_ece_floor(confidence, rng: np.random.Generator, draws: int = 200, bins: int = ECE_BINS) -> float:
+    """Mean `calibration_error` of a belief that is calibrated by construction: the same
+    confidences, each sample's correctness drawn as Bernoulli(confidence), ``draws`` times. Binned
+    ECE is biased upwards on a finite sample, so this is the value an observed ECE has to be read
+    against. Samples are drawn independently; samples that share their looks (or their turntable
+    sequence) would raise it, so it is a lower bound on that bias."""
+    confidence = np.asarray(confidence, dtype=np.float64)
+    if confidence.ndim != 1 or confidence.size == 0 or not np.all((confidence >= 0) & (confidence <= 1)):
+        raise ValueError("confidence must be a non-empty 1-D array of values in [0, 1]")
+    if draws < 1:
+        raise ValueError(f"draws must be >= 1, got {draws}")
+    gap = (rng.random((draws, confidence.size)) < confidence).astype(np.float64) - confidence
+    members = np.eye(bins)[confidence_bins(confidence, bins)]  # (samples, bins) one-hot
+    return float(np.abs(gap @ members).sum(axis=1).mean() / confidence.size)
+
+
 def expected_calibration_error(probabilities: np.ndarray, labels: np.ndarray, bins: int = ECE_BINS) -> float:
     """Top-label ECE of class probabilities (rows) against true labels."""
     probabilities = np.asarray(probabilities)

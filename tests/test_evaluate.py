@@ -80,6 +80,8 @@ def test_evaluate_smoke(setup):
             assert metrics["timing_source"] == "live"
             assert 1 <= metrics["mean_observations"] <= 8
             assert len(metrics["ece_by_observations"]) == 8 and len(metrics["ece_by_observations_ci95"]) == 8
+            assert len(metrics["ece_by_observations_calibrated_floor"]) == 8
+            assert all(0 <= v <= 1 for v in metrics["ece_by_observations_calibrated_floor"])
             lo, hi = metrics["final_accuracy_ci95"]
             assert lo <= metrics["final_accuracy"] <= hi
         first = {round(m["accuracy_by_observations"][0], 9) for m in agents.values()}
@@ -97,6 +99,8 @@ def test_evaluate_smoke(setup):
     assert "## Single look: training beliefs against deployed ones" in markdown
     low, high = report["conditions"]["clean"]["agents"]["all_views"]["ece_by_observations_ci95"][0]
     assert f"| clean | {low:.3f}-{high:.3f} |" in markdown
+    floor = report["conditions"]["clean"]["agents"]["all_views"]["ece_by_observations_calibrated_floor"]
+    assert "| clean | " + " | ".join(f"{v:.3f}" for v in floor) + " |" in markdown
     test_clean = single_look["test"]["clean"]
     assert f"{test_clean['mean_top_probability']:.3f} ({test_clean['accuracy']:.3f})" in markdown
     for plot in ("accuracy_vs_looks.png", "trajectories.png", "timing.png"):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from models.calibration import calibration_error, weighted_calibration_errors
+from models.calibration import calibrated_ece_floor, calibration_error, weighted_calibration_errors
 from agents.evaluation.metrics import (EpisodeLog, accuracy_by_observations, seed_families, seed_spread, steps_to_threshold,
                                       summarize, wilson_interval)
 
@@ -74,6 +74,33 @@ def test_weighted_calibration_errors_count_each_sample_its_weight():
 def test_weighted_calibration_errors_refuse_bad_weights(weights):
     with pytest.raises(ValueError, match="weights must be"):
         weighted_calibration_errors([0.9] * 5, [True] * 5, weights)
+
+
+def test_calibrated_ece_floor_has_the_binomial_answer():
+    # four samples at confidence 0.5 share one bin: ECE = |k/4 - 1/2| with k ~ Binomial(4, 1/2),
+    # whose mean is (2 * 1/16 * 1/2 + 2 * 4/16 * 1/4) = 3/16
+    floor = calibrated_ece_floor([0.5] * 4, np.random.default_rng(0), draws=20000)
+    assert floor == pytest.approx(3 / 16, abs=0.005)
+    # one sample at 0.5: right or wrong, the gap is always 1/2
+    assert calibrated_ece_floor([0.5], np.random.default_rng(1), draws=50) == pytest.approx(0.5)
+    # certain beliefs are never wrong or right by chance
+    assert calibrated_ece_floor([1.0, 0.0], np.random.default_rng(2)) == 0.0
+
+
+def test_calibrated_ece_floor_is_what_a_calibrated_sample_scores():
+    rng = np.random.default_rng(3)
+    confidence = rng.uniform(0.3, 1.0, 500)
+    observed = [calibration_error(confidence, rng.random(500) < confidence) for _ in range(400)]
+    floor = calibrated_ece_floor(confidence, np.random.default_rng(4), draws=400)
+    assert floor == pytest.approx(np.mean(observed), rel=0.05)
+    assert floor > 0.02  # well above 0 on 500 samples: the bias it measures
+    assert calibrated_ece_floor(confidence.repeat(20), np.random.default_rng(5)) < floor / 3
+
+
+@pytest.mark.parametrize("confidence, draws", [([], 10), ([1.2], 10), ([[0.5]], 10), ([0.5], 0)])
+def test_calibrated_ece_floor_refuses_bad_input(confidence, draws):
+    with pytest.raises(ValueError, match="confidence must be|draws must be"):
+        calibrated_ece_floor(confidence, np.random.default_rng(0), draws=draws)
 
 
 def test_summarize():

@@ -29,7 +29,7 @@ from typing import Sequence
 import numpy as np
 
 from models.protocol import NUM_VIEWPOINTS
-from models.calibration import calibration_error, confidence_bins, weighted_calibration_errors
+from models.calibration import calibrated_ece_floor, calibration_error, confidence_bins, weighted_calibration_errors
 
 WILSON_Z_95 = 1.959963984540054
 ACCURACY_THRESHOLD = 0.90
@@ -233,6 +233,13 @@ def ece_by_observations_interval(logs: Sequence[EpisodeLog], weights: np.ndarray
     return out
 
 
+def ece_floor_by_observations(logs: Sequence[EpisodeLog], rng: np.random.Generator,
+                              max_looks: int = NUM_VIEWPOINTS) -> list[float]:
+    """`models.calibration.calibrated_ece_floor` of each `ece_by_observations` value: what a
+    calibrated belief with the same confidences would score on these episodes."""
+    return [calibrated_ece_floor(_beliefs_after(logs, n)[0], rng) for n in range(1, max_looks + 1)]
+
+
 def reliability_by_observations(logs: Sequence[EpisodeLog], bins: int = 10,
                                 max_looks: int = NUM_VIEWPOINTS) -> list[list[list[float]]]:
     """Per n = 1..max_looks: (mean confidence, accuracy, looks) of each non-empty equal-width
@@ -264,7 +271,7 @@ def summarize(logs: Sequence[EpisodeLog], step_ms: Sequence[float], episode_ms: 
     boot = (weights @ right_after) / weights.sum(axis=1)[:, None]  # (resamples, 8)
     lo, hi = np.quantile(boot, 0.025, axis=0), np.quantile(boot, 0.975, axis=0)
     final_right = np.array([log.correct for log in logs], dtype=np.float64)
-    return {
+    summary = {
         "episodes": n,
         "sequences": int(np.unique(groups).size),
         "final_accuracy": right / n,
@@ -285,6 +292,10 @@ def summarize(logs: Sequence[EpisodeLog], step_ms: Sequence[float], episode_ms: 
         "ece_final_belief": calibration_error([log.final_confidence for log in logs],
                                                        [log.correct for log in logs]),
     }
+    # drawn last, so the intervals above stay what they were for this rng
+    summary["ece_by_observations_calibrated_floor"] = ece_floor_by_observations(
+        logs, np.random.default_rng(rng.integers(2**31)))
+    return summary
 
 
 def seed_families(agents: dict[str, dict]) -> dict[str, list[str]]:

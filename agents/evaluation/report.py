@@ -172,6 +172,17 @@ def render_markdown(report: dict) -> str:
                   "| --- | " + " | ".join("---" for _ in range(NUM_VIEWPOINTS)) + " |"]
         for condition, rows in intervals.items():
             lines.append(f"| {condition} | " + " | ".join(f"{lo:.3f}-{hi:.3f}" for lo, hi in rows) + " |")
+    floors = {c: b["agents"][RELIABILITY_AGENT]["ece_by_observations_calibrated_floor"] for c, b in conditions.items()
+              if "ece_by_observations_calibrated_floor" in b["agents"].get(RELIABILITY_AGENT, {})}
+    if floors:
+        lines += ["", f"{RELIABILITY_AGENT}: the ECE a calibrated belief would score on the same episodes "
+                      "(same confidences, each episode's correctness drawn as Bernoulli(confidence), mean of 200 draws; "
+                      "binned ECE is biased upwards on a finite sample, and episodes that share looks would raise "
+                      "this floor further):", "",
+                  "| condition | " + " | ".join(str(n) for n in range(1, NUM_VIEWPOINTS + 1)) + " |",
+                  "| --- | " + " | ".join("---" for _ in range(NUM_VIEWPOINTS)) + " |"]
+        for condition, row in floors.items():
+            lines.append(f"| {condition} | " + " | ".join(f"{v:.3f}" for v in row) + " |")
     lines += _frontier_lines(report)
     lines += _paired_table(report, "paired_vs_proposed", "Paired differences: proposed minus each agent",
                            "other agent", 3)
