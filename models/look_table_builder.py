@@ -1,7 +1,8 @@
 """Builds and caches the look table (models/look_table.py) of a trained CNN over the real data.
 
 Which CNN answers for a frame: training-sector frames get the cross-fit CNN that held out their
-fold (it never saw them; `models.splits`); test and guard frames get the deployed CNN
+fold (it never saw them; `models.splits`), and a frame of the cross-fit guard band the one of
+its half, which did not fit it either; test frames get the deployed CNN
 (`models.cnn.DEPLOY_MODES`: the full CNN, the adjacent cross-fit CNN or the cross-fit mean). The cache file
 ``<cnn_dir>/looks-<key>.npz`` is keyed by the checkpoint's content (weights and metadata), the data manifest and the
 number of perturbed draws, so a retrained CNN or changed data never reuses a stale table.
