@@ -183,4 +183,8 @@ def test_bench_scale_renders_the_same_set_on_every_executor(local_ray):
     assert figures["frames"] == 2 * 1 * 2 and figures["tasks"] == 2
     for key in ("local_fps", "processes_2_workers_fps", "ray_1_worker_fps", "ray_2_workers_fps"):
         assert figures[key] > 0
-    assert figures["speedup_2_processes"] == round(figures["processes_2_workers_fps"] / figures["local_fps"], 3)
+    # the speed-up is the ratio of the unrounded rates: it agrees with the rates as reported (2
+    # decimals) to within their rounding and its own (3 decimals)
+    local, processes = figures["local_fps"], figures["processes_2_workers_fps"]
+    rounding = 0.0005 + 0.005 * (1 + processes / local) / local
+    assert figures["speedup_2_processes"] == pytest.approx(processes / local, abs=rounding)
