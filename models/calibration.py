@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 ECE_BINS = 15
+CALIBRATED_FLOOR_DRAWS = 200
+"""Label draws `calibrated_ece_floor` averages over."""
 
 
 def softmax(logits: np.ndarray, temperature: float = 1.0) -> np.ndarray:
@@ -62,7 +64,8 @@ def weighted_calibration_errors(confidence, correct, weights: np.ndarray, bins: 
     return total / weights.sum(axis=1)
 
 
-def calibrated_ece_floor(confidence, rng: np.random.Generator, draws: int = 200, bins: int = ECE_BINS) -> float:
+def calibrated_ece_floor(confidence, rng: np.random.Generator, draws: int = CALIBRATED_FLOOR_DRAWS,
+                         bins: int = ECE_BINS) -> float:
     """Mean `calibration_error` of a belief that is calibrated by construction: the same
     confidences, each sample's correctness drawn as Bernoulli(confidence), ``draws`` times. Binned
     ECE is biased upwards on a finite sample, so this is the value an observed ECE has to be read

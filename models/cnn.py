@@ -42,7 +42,7 @@ class SonarCNN(nn.Module):
         self.features = nn.Sequential(*blocks)
         self.head = nn.Sequential(nn.Flatten(), nn.Dropout(config.dropout), nn.Linear(widths[-1], config.num_classes))
         # channels-last (NHWC) on CPU: oneDNN's convolutions and max-pooling run without layout
-        # reorders, 1.3 times faster to train and 2 times faster to predict in batches than NCHW
+        # reorders, so fits and batched predictions are faster than in NCHW (README, Perception)
         self.to(memory_format=torch.channels_last)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

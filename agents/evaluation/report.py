@@ -4,6 +4,7 @@ looks, ablations), rendered from ``report.json``'s dictionary."""
 from __future__ import annotations
 
 from agents.evaluation.metrics import RELIABILITY_AGENT, seed_families
+from models.calibration import CALIBRATED_FLOOR_DRAWS
 from models.protocol import NUM_VIEWPOINTS
 
 DEFAULT_AGENTS = ("proposed", "model_free", "greedy_eig", "random", "sweep", "all_views")
@@ -117,6 +118,29 @@ def _single_look_lines(protocol: dict) -> list[str]:
     return lines
 
 
+def _reliability_agent_ece_lines(conditions: dict) -> list[str]:
+    """Two tables for `RELIABILITY_AGENT`: each ECE value's interval over sequence resamples, and
+    the ECE a calibrated belief would score on the same episodes (what the value is read against)."""
+    tables = (
+        ("ece_by_observations_ci95", lambda row: [f"{lo:.3f}-{hi:.3f}" for lo, hi in row],
+         "95% interval of each value above, bootstrap over sequences (how finely the test sequences pin the ECE)"),
+        ("ece_by_observations_calibrated_floor", lambda row: [f"{v:.3f}" for v in row],
+         "the ECE a calibrated belief would score on the same episodes (same confidences, each episode's "
+         f"correctness drawn as Bernoulli(confidence), mean of {CALIBRATED_FLOOR_DRAWS} draws; binned ECE is "
+         "biased upwards on a finite sample, and episodes that share looks would raise this floor further)"),
+    )
+    lines = []
+    for key, cells, caption in tables:
+        rows = {c: b["agents"][RELIABILITY_AGENT][key] for c, b in conditions.items()
+                if key in b["agents"].get(RELIABILITY_AGENT, {})}
+        if rows:
+            lines += ["", f"{RELIABILITY_AGENT}: {caption}:", "",
+                      "| condition | " + " | ".join(str(n) for n in range(1, NUM_VIEWPOINTS + 1)) + " |",
+                      "| --- | " + " | ".join("---" for _ in range(NUM_VIEWPOINTS)) + " |"]
+            lines += [f"| {condition} | " + " | ".join(cells(row)) + " |" for condition, row in rows.items()]
+    return lines
+
+
 def render_markdown(report: dict) -> str:
     """report.md: Table 1 (recognition), Table 2 (timing), ablations."""
     protocol = report["protocol"]
@@ -163,26 +187,7 @@ def render_markdown(report: dict) -> str:
         for name, m in block["agents"].items():
             if "ece_by_observations" in m:
                 lines.append(f"| {condition} | {name} | " + " | ".join(f"{a:.3f}" for a in m["ece_by_observations"]) + " |")
-    intervals = {c: b["agents"][RELIABILITY_AGENT]["ece_by_observations_ci95"] for c, b in conditions.items()
-                 if "ece_by_observations_ci95" in b["agents"].get(RELIABILITY_AGENT, {})}
-    if intervals:
-        lines += ["", f"{RELIABILITY_AGENT}: 95% interval of each value above, bootstrap over sequences "
-                      "(how finely the test sequences pin the ECE):", "",
-                  "| condition | " + " | ".join(str(n) for n in range(1, NUM_VIEWPOINTS + 1)) + " |",
-                  "| --- | " + " | ".join("---" for _ in range(NUM_VIEWPOINTS)) + " |"]
-        for condition, rows in intervals.items():
-            lines.append(f"| {condition} | " + " | ".join(f"{lo:.3f}-{hi:.3f}" for lo, hi in rows) + " |")
-    floors = {c: b["agents"][RELIABILITY_AGENT]["ece_by_observations_calibrated_floor"] for c, b in conditions.items()
-              if "ece_by_observations_calibrated_floor" in b["agents"].get(RELIABILITY_AGENT, {})}
-    if floors:
-        lines += ["", f"{RELIABILITY_AGENT}: the ECE a calibrated belief would score on the same episodes "
-                      "(same confidences, each episode's correctness drawn as Bernoulli(confidence), mean of 200 draws; "
-                      "binned ECE is biased upwards on a finite sample, and episodes that share looks would raise "
-                      "this floor further):", "",
-                  "| condition | " + " | ".join(str(n) for n in range(1, NUM_VIEWPOINTS + 1)) + " |",
-                  "| --- | " + " | ".join("---" for _ in range(NUM_VIEWPOINTS)) + " |"]
-        for condition, row in floors.items():
-            lines.append(f"| {condition} | " + " | ".join(f"{v:.3f}" for v in row) + " |")
+    lines += _reliability_agent_ece_lines(conditions)
     lines += _frontier_lines(report)
     lines += _paired_table(report, "paired_vs_proposed", "Paired differences: proposed minus each agent",
                            "other agent", 3)
