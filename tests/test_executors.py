@@ -136,6 +136,17 @@ def test_a_second_run_into_a_busy_folder_is_refused_and_the_first_finishes_clean
     assert _files(out) == _files(reference)
 
 
+def test_a_finished_set_is_read_while_another_run_holds_its_lock(tmp_path):
+    """Two experiments that share one rendered set may start together; only a run that has frames
+    to write needs the lock."""
+    out = generate(TINY, tmp_path / "set", progress=False)
+    with exclusive_lock(out / LOCK_NAME):
+        assert generate(TINY, out, progress=False) == out
+        sorted(out.rglob("*.png"))[0].unlink()
+        with pytest.raises(FolderLockedError, match="being written by another run"):
+            generate(TINY, out, progress=False)
+
+
 def test_the_lock_is_free_again_after_its_holder_ends(tmp_path):
     path = tmp_path / LOCK_NAME
     with exclusive_lock(path):

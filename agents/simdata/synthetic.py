@@ -190,12 +190,24 @@ def _remove_partial_files(out_dir: Path) -> None:
         partial.unlink(missing_ok=True)
 
 
+def _complete(config: SyntheticConfig, out_dir: Path, draws: list) -> bool:
+    """Whether `out_dir` holds every frame of `config`'s set under a finished manifest (ValueError
+    if its manifest is another config's)."""
+    existing = read_manifest(out_dir)
+    if existing is not None and existing["config_hash"] != config.config_hash:
+        raise ValueError(f"{out_dir} holds a synthetic set of another config (hash {existing['config_hash']}, "
+                         f"asked for {config.config_hash}); choose another --out")
+    return (existing is not None and existing["complete"]
+            and not any(_missing_frames(config, out_dir, draw) for draw in draws))
+
+
 def generate(config: SyntheticConfig, out_dir: Path, progress: bool = True, executor: Executor | None = None) -> Path:
     """Render (or finish rendering) the dataset into `out_dir`; returns `out_dir`.
 
     One task per sequence (:func:`render_sequence`) on ``executor`` (default: this process).
-    The run holds ``out_dir/.lock`` (`models.io.exclusive_lock`) throughout, so a second run
-    into the same folder fails at once instead of mixing its outputs with this one's.
+    A run that writes holds ``out_dir/.lock`` (`models.io.exclusive_lock`) throughout, so a second
+    run into the same folder fails at once instead of mixing its outputs with this one's; a run
+    that finds the set complete only reads it and takes no lock.
     Completeness is read from the files, not from the manifest's flag, so a deleted frame is
     rendered again.
 
@@ -207,17 +219,15 @@ def generate(config: SyntheticConfig, out_dir: Path, progress: bool = True, exec
             and any(p.name != LOCK_NAME for p in out_dir.iterdir())):
         raise ValueError(f"{out_dir} is not empty and holds no synthetic-set {MANIFEST_NAME}; choose an empty "
                          "or new --out")
+    keys = [(o, d) for o in range(len(config.objects)) for d in range(config.per_object)]
+    draws = [sample_draw(config, o, d) for o, d in keys]
+    if _complete(config, out_dir, draws):
+        return out_dir  # reading needs no lock: runs that share a finished set may start together
     with exclusive_lock(out_dir / LOCK_NAME):
-        existing = read_manifest(out_dir)
-        if existing is not None and existing["config_hash"] != config.config_hash:
-            raise ValueError(f"{out_dir} holds a synthetic set of another config (hash {existing['config_hash']}, "
-                             f"asked for {config.config_hash}); choose another --out")
-        _remove_partial_files(out_dir)
-        keys = [(o, d) for o in range(len(config.objects)) for d in range(config.per_object)]
-        draws = [sample_draw(config, o, d) for o, d in keys]
-        left = [len(_missing_frames(config, out_dir, draw)) for draw in draws]
-        if existing is not None and existing["complete"] and not any(left):
+        if _complete(config, out_dir, draws):
             return out_dir
+        _remove_partial_files(out_dir)
+        left = [len(_missing_frames(config, out_dir, draw)) for draw in draws]
         write_atomic(out_dir / MANIFEST_NAME, json.dumps(_manifest(config, draws, False), indent=2).encode())
         tasks = [key for key, n in zip(keys, left) if n]
         executor = executor or LocalExecutor()
