@@ -36,6 +36,10 @@ class CNNTrainConfig:
     """Share of training images that get the GUIDE's perturbation (occlusion + jitter)."""
     recrop_probability: float = 0.8
     """Share of training images randomly re-cropped (removes the crop size/aspect cue)."""
+    appearance_probability: float = 0.0
+    """Share of training images given the sonar-appearance augmentation (display power law, noise
+    floor, point-spread width: `models.augment.sonar_appearance`) before preprocessing. Off for the
+    real CNN; the sim-to-real fits set it (docs/sim2real.md)."""
     hflip: bool = True
     """Mirror across the bearing axis (a mirrored target is a plausible target)."""
     weight_average_decay: float = 0.0
@@ -64,5 +68,8 @@ class CNNTrainConfig:
             raise ValueError(f"crossfit_folds must be one of {CROSSFIT_FOLD_COUNTS}, got {self.crossfit_folds!r}")
         if self.patience is not None and self.patience < 1:
             raise ValueError(f"patience must be >= 1 or None, got {self.patience}")
+        for name in ("perturb_probability", "recrop_probability", "appearance_probability"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
         if not 0.0 <= self.weight_average_decay < 1.0:
             raise ValueError(f"weight_average_decay must lie in [0, 1), got {self.weight_average_decay}")

@@ -77,6 +77,8 @@ def load_frames(dataset: TurntableDataset, split: str, seed: int, frames_per_seq
 def _train_view(image: np.ndarray, config: CNNTrainConfig, rng: np.random.Generator) -> np.ndarray:
     if rng.random() < config.recrop_probability:
         image = augment.recrop(image, rng, centred=False)
+    if config.appearance_probability and rng.random() < config.appearance_probability:  # no draw when off
+        image = augment.sonar_appearance(image, rng)
     x = preprocess(image)
     if config.hflip and rng.random() < 0.5:
         x = x[:, ::-1]

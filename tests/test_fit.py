@@ -82,3 +82,32 @@ def test_a_patience_below_one_is_refused(patience):
 def test_a_cross_fit_fold_count_the_split_does_not_define_is_refused(folds):
     with pytest.raises(ValueError, match="crossfit_folds"):
         CNNTrainConfig(crossfit_folds=folds)
+
+
+@pytest.mark.parametrize("name", ["perturb_probability", "recrop_probability", "appearance_probability"])
+@pytest.mark.parametrize("value", [-0.1, 1.5, float("nan")])
+def test_an_augmentation_share_outside_zero_to_one_is_refused(name, value):
+    with pytest.raises(ValueError, match=name):
+        CNNTrainConfig(**{name: value})
+
+
+def test_the_appearance_augmentation_when_off_leaves_the_training_views_as_they_were():
+    """Off (the real CNN's default), it draws nothing, so every other augmentation sees the same
+    random stream: the views equal those of the chain without the term, computed here by hand."""
+    from models import augment
+    from models.preprocess import preprocess
+
+    image = _squares().images[30]
+    config = CNNTrainConfig()
+    view = train_cnn._train_view(image, config, np.random.default_rng(7))
+    rng = np.random.default_rng(7)
+    crop = augment.recrop(image, rng, centred=False) if rng.random() < config.recrop_probability else image
+    x = preprocess(crop)
+    if rng.random() < 0.5:
+        x = x[:, ::-1]
+    x = x * rng.uniform(0.8, 1.25) + rng.normal(0.0, 0.05, x.shape)
+    if rng.random() < config.perturb_probability:
+        x = augment.perturb(x.astype(np.float32), rng)
+    assert np.array_equal(view, x.astype(np.float32))
+    on = train_cnn._train_view(image, CNNTrainConfig(appearance_probability=1.0), np.random.default_rng(7))
+    assert not np.array_equal(on, view)

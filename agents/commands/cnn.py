@@ -36,6 +36,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="share of training images given the occlusion + jitter perturbation")
     train.add_argument("--recrop-probability", type=PROBABILITY, default=d.recrop_probability,
                        help="share of training images randomly re-cropped (removes the crop-size cue)")
+    train.add_argument("--appearance-probability", type=PROBABILITY, default=d.appearance_probability,
+                       help="share of training images given the sonar-appearance augmentation (display power "
+                            "law, noise floor, point-spread width; default off)")
     train.add_argument("--no-hflip", dest="hflip", action="store_false", help="no mirror augmentation")
     train.add_argument("--out", type=Path, required=True, help="run folder (cnn.pt, cnn_report.json)")
     add_data_dir(train)
