@@ -127,6 +127,10 @@ class SimAppearance:
     spread); 0.5 keeps weak back walls and ladders, which real plastic and glass frames show. With
     the halved catalogue reflectivities and 12 draws per object, 1 scored 0.361 against 0.399 at 0.5
     (seed 0)."""
+    edge_gain: float = 0.0
+    """Path gain of the edge-diffraction echo (`sim.edges`): a target edge crossing a ray cell
+    returns this share of the cell's echo from a face of the same material meeting the beam
+    square-on (0: no edge echoes)."""
     reverberation_gain: float = 1.0
     """Factor on every object's reverberation (0: back walls only, no ladder)."""
     reverberation_echoes: int = 8
@@ -281,6 +285,7 @@ PARAMETER_BOUNDS: dict[str, tuple[float, float]] = {
     "aim_height_fraction": (0.0, 1.0),
     "transmission_gain": (0.0, 1.5),
     "reverberation_gain": (0.0, 1.5),
+    "edge_gain": (0.0, 2.0),
     "reverberation_echoes": (0, 16),
     "specular_exponent": (1.0, 400.0),
     "noise_intensity": (0.0, 1e-2),

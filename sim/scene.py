@@ -40,6 +40,7 @@ from pathlib import Path
 from sim.appearance import SimAppearance
 from sim.mount import DEFAULT_SONAR_TILT_DEG
 from sim.catalogue import PLATFORM_NAME, STANDING, debris_spec
+from sim.edges import edge_paths, geom_edge_kinds
 from sim.multipath import bounce_paths, bounce_radius_m, merge_paths, shell_paths
 from sim.physics import SCENE_PATH, SONAR_GEOM_GROUP, FlsPhysics
 from sim.raycast import SonarRayCaster
@@ -106,6 +107,11 @@ class _TargetModel:
     """Half the diagonal of the target's horizontal bounding box (either pose)."""
     plate_texture: np.ndarray | None
     """The plate's reflectivity texture (`sim.surface_texture.plate_texture`), or None (off, or no plate)."""
+    geom_edge_gain: np.ndarray
+    """(num_geoms + 1,) path gain of an edge echo per geom (`sim.edges`; the target's only, and not
+    the empty turntable's; last entry 0)."""
+    geom_edge_kind: np.ndarray
+    """(num_geoms + 1,) edge kind per geom (`sim.edges.geom_edge_kinds`)."""
 
 
 class _OnDemandFanLabels:
@@ -219,6 +225,7 @@ class SonarScene:
             labels = np.zeros(ngeom, dtype=np.uint8)
             transmission = np.zeros(ngeom + 1)
             reverberation = np.zeros(ngeom + 1)
+            edge_gain = np.zeros(ngeom + 1)
             reflectivity[physics.seafloor_geom_id] = self.seafloor_reflectivity
             labels[physics.seafloor_geom_id] = SceneLabel.SEAFLOOR
             for name in names:
@@ -232,6 +239,8 @@ class SonarScene:
                     specular[geoms] = object_look.specular
                     transmission[geoms] = min(object_look.transmission * look.transmission_gain, 1.0)
                     reverberation[geoms] = min(object_look.reverberation * look.reverberation_gain, 1.0)
+                    if is_the_target:
+                        edge_gain[geoms] = look.edge_gain
                 labels[geoms] = SceneLabel.TARGET if is_the_target else SceneLabel.PLATFORM
             caster = SonarRayCaster(
                 physics.model,
@@ -255,7 +264,7 @@ class SonarScene:
                        if has_plate and look.plate_texture_db > 0 else None)
             self._models[key] = _TargetModel(physics, caster, reflectivity, labels, specular, is_target, transmission,
                                              reverberation, int(support_geom), int(support_body), float(bounce),
-                                             radius, texture)
+                                             radius, texture, edge_gain, geom_edge_kinds(physics.model))
         return self._models[key]
 
     def sample_layout(self, rng: np.random.Generator) -> TargetLayout:
@@ -385,7 +394,8 @@ class SonarScene:
         geom_labels = target.geom_labels
         paths = self.echo_paths(target, object_name, hits, rotation)
         polar = form_polar_image(self.config, hits, target.geom_reflectivity, geom_labels, rng,
-                                 merge_paths(paths, self.config), target.geom_specular)
+                                 merge_paths([p for kind in paths.values() for p in kind], self.config),
+                                 target.geom_specular)
         polar_u8 = intensity_to_uint8(self.config, polar.intensity)
 
         # Geom ids are >= -1; index -1 reads the table's last entry, a "not the target" slot.
@@ -398,8 +408,7 @@ class SonarScene:
             label_names=dict(_LABEL_NAMES),
             config=dict(self._config_meta),
         )
-        meta.update(echo_paths={"shell": int(sum(p.count for p in paths if p.incident is None)),
-                                "bounce": int(sum(p.count for p in paths if p.incident is not None))})
+        meta.update(echo_paths={kind: int(sum(p.count for p in found)) for kind, found in paths.items()})
         return SonarFrame(
             polar=polar.intensity,
             polar_u8=polar_u8,
@@ -423,14 +432,16 @@ class SonarScene:
             factor[on_plate] = texture_at(target.plate_texture, self.appearance.plate_side_m, local[:, :2])
         return dataclasses.replace(hits, reflectivity_factor=factor)
 
-    def echo_paths(self, target: _TargetModel, object_name: str, hits, rotation: np.ndarray) -> list:
-        """The secondary echoes of a look (thin shells, the double bounce), from its first hits."""
+    def echo_paths(self, target: _TargetModel, object_name: str, hits, rotation: np.ndarray) -> dict[str, list]:
+        """The secondary echoes of a look from its first hits, by kind: ``shell`` (thin shells),
+        ``bounce`` (the double bounce), ``edge`` (edge diffraction)."""
         physics = target.physics
         look = self.appearance
-        paths = []
+        paths: dict[str, list] = {"shell": [], "bounce": [], "edge": []}
         if look.transmission_gain > 0 and np.any(target.geom_transmission > 0):
-            paths += shell_paths(target.caster, hits, rotation, target.geom_transmission, target.geom_reverberation,
-                                 look.reverberation_echoes, physics.debris_body_id(object_name))
+            paths["shell"] += shell_paths(target.caster, hits, rotation, target.geom_transmission,
+                                          target.geom_reverberation, look.reverberation_echoes,
+                                          physics.debris_body_id(object_name))
         if target.bounce > 0 and object_name != PLATFORM_NAME:
             geom = target.support_geom_id
             if geom == physics.seafloor_geom_id:
@@ -443,5 +454,11 @@ class SonarScene:
             bounced = bounce_paths(target.caster, hits, rotation, geom, target.support_body_id, top, target.bounce,
                                    target.is_target, centre, radius, target.target_radius_m)
             if bounced is not None:
-                paths.append(bounced)
+                paths["bounce"].append(bounced)
+        if look.edge_gain > 0:
+            # Each geom's local z axis (a cylinder's), world to sensor frame; id -1 reads the last row.
+            axes = np.vstack([physics.data.geom_xmat[:, [2, 5, 8]] @ rotation, np.zeros((1, 3))])
+            edges = edge_paths(self.config, hits, target.geom_edge_gain, target.geom_edge_kind, axes)
+            if edges is not None:
+                paths["edge"].append(edges)
         return paths

@@ -329,8 +329,10 @@ def test_merged_echo_paths_form_the_same_image():
     target = scene.target_model("glass-jar", True)
     rotation = target.physics.sonar_rotation
     hits = target.caster.cast(target.physics.sonar_position, rotation, np.random.default_rng(1))
-    paths = scene.echo_paths(target, "glass-jar", hits, rotation)
-    assert len(paths) == 2 and paths[0].incident is None and paths[1].incident is not None
+    by_kind = scene.echo_paths(target, "glass-jar", hits, rotation)
+    assert [len(found) for found in by_kind.values()] == [1, 1, 0]  # shell, bounce; edges off by default
+    paths = by_kind["shell"] + by_kind["bounce"]
+    assert paths[0].incident is None and paths[1].incident is not None
     merged = merge_paths(paths, scene.config)
     assert len(merged) == 1 and merged[0].count == sum(p.count for p in paths)
     images = [form_polar_image(scene.config, hits, target.geom_reflectivity, target.geom_labels,
