@@ -57,6 +57,12 @@ def geom_edge_kinds(model: mujoco.MjModel) -> np.ndarray:
     return np.array(kinds + [SMOOTH], dtype=np.int8)
 
 
+def geom_axes(data: mujoco.MjData, rotation: np.ndarray) -> np.ndarray:
+    """(num_geoms + 1, 3): each geom's local z axis (a cylinder's) in the sensor frame of a look
+    (`rotation`: sensor to world); the extra last row (zeros) serves id -1."""
+    return np.vstack([data.geom_xmat[:, [2, 5, 8]] @ rotation, np.zeros((1, 3))])
+
+
 def _creases(kind: np.ndarray, geom: np.ndarray, normal: np.ndarray, axis: np.ndarray, gain: np.ndarray,
              first: tuple, second: tuple) -> np.ndarray:
     """Whether each neighbouring pair (`first`, `second` index the grid) straddles an edge."""
@@ -77,8 +83,8 @@ def edge_paths(config: SonarConfig, hits: RayHits, geom_edge_gain: np.ndarray, g
 
     Per geom id, each with one extra last entry for id -1: `geom_edge_gain` the path gain of an
     edge echo on that geom (0: no diffracting edges, e.g. the supports, and for id -1),
-    `geom_kind` its edge kind (`geom_edge_kinds`), `geom_axis` (n, 3) its local z axis in the
-    sensor frame (a cylinder's axis).
+    `geom_kind` its edge kind (`geom_edge_kinds`), `geom_axis` its local z axis in the sensor frame
+    (`geom_axes`).
     """
     rows = config.elevation_rays
     columns = config.num_rays // rows

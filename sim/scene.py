@@ -40,7 +40,7 @@ from pathlib import Path
 from sim.appearance import SimAppearance
 from sim.mount import DEFAULT_SONAR_TILT_DEG
 from sim.catalogue import PLATFORM_NAME, STANDING, debris_spec
-from sim.edges import edge_paths, geom_edge_kinds
+from sim.edges import edge_paths, geom_axes, geom_edge_kinds
 from sim.multipath import bounce_paths, bounce_radius_m, merge_paths, shell_paths
 from sim.physics import SCENE_PATH, SONAR_GEOM_GROUP, FlsPhysics
 from sim.raycast import SonarRayCaster
@@ -456,9 +456,8 @@ class SonarScene:
             if bounced is not None:
                 paths["bounce"].append(bounced)
         if look.edge_gain > 0:
-            # Each geom's local z axis (a cylinder's), world to sensor frame; id -1 reads the last row.
-            axes = np.vstack([physics.data.geom_xmat[:, [2, 5, 8]] @ rotation, np.zeros((1, 3))])
-            edges = edge_paths(self.config, hits, target.geom_edge_gain, target.geom_edge_kind, axes)
+            edges = edge_paths(self.config, hits, target.geom_edge_gain, target.geom_edge_kind,
+                               geom_axes(physics.data, rotation))
             if edges is not None:
                 paths["edge"].append(edges)
         return paths

@@ -14,15 +14,13 @@ import numpy as np
 import pytest
 
 from sim.appearance import SimAppearance
-from sim.edges import BOX, CYLINDER, MESH, SMOOTH, edge_paths, geom_edge_kinds
+from sim.edges import BOX, CYLINDER, MESH, SMOOTH, edge_paths, geom_axes, geom_edge_kinds
 from sim.raycast import SonarRayCaster
 from sim.scene import SceneLabel, SonarScene
 from sonar_render import ARIS_EXPLORER_3000, form_polar_image
+from tests.fixtures import PLAIN_ARIS
 
-PLAIN = dataclasses.replace(ARIS_EXPLORER_3000, psf_range_bins=0.0, psf_beams=0.0, detection_range_bins=0.0,
-                            sidelobe_level_db=None, sidelobe_floor_db=None, speckle_looks=1.0,
-                            speckle_enabled=False, noise_intensity=0.0, elevation_jitter=False)
-"""Expected images without blur: each cell shows its own echo."""
+PLAIN = PLAIN_ARIS
 TILT = math.radians(25.0)
 ROTATION = np.array([[math.cos(TILT), 0, math.sin(TILT)], [0, 1, 0], [-math.sin(TILT), 0, math.cos(TILT)]])
 """Sensor to world: looking along +x, 25 degrees down."""
@@ -43,8 +41,7 @@ def _look(geom: str):
     caster = SonarRayCaster(model, data, PLAIN, geom_group=4, exclude_body_id=-1)
     hits = caster.cast(ORIGIN, ROTATION)
     gain = np.array([0.0, 0.5, 0.0])
-    axes = np.vstack([data.geom_xmat[:, [2, 5, 8]] @ ROTATION, np.zeros((1, 3))])
-    return model, data, caster, hits, edge_paths(PLAIN, hits, gain, geom_edge_kinds(model), axes)
+    return model, data, caster, hits, edge_paths(PLAIN, hits, gain, geom_edge_kinds(model), geom_axes(data, ROTATION))
 
 
 def _local(data, caster, paths, geom: int = 1) -> np.ndarray:

@@ -21,12 +21,9 @@ from sim.raycast import SonarRayCaster
 from sim.scene import SceneLabel, SonarScene
 from sim.shells import exit_distance
 from sonar_render import ARIS_EXPLORER_3000, SonarConfig, form_polar_image
+from tests.fixtures import PLAIN_ARIS
 
-PLAIN = dataclasses.replace(ARIS_EXPLORER_3000, psf_range_bins=0.0, psf_beams=0.0, detection_range_bins=0.0,
-                            sidelobe_level_db=None,
-                            sidelobe_floor_db=None, speckle_looks=1.0, speckle_enabled=False, noise_intensity=0.0,
-                            elevation_jitter=False)
-"""Expected images without blur: each cell shows its own echo."""
+PLAIN = PLAIN_ARIS
 
 
 def _model(body: str) -> tuple[mujoco.MjModel, mujoco.MjData]:
