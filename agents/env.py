@@ -38,17 +38,18 @@ class RewardWeights:
 
     ``wrong`` and ``look`` were chosen on training-sector episodes by ``active-fls choose-reward``
     (agents/training/reward_search.py; grid look 0.003-0.1 x wrong -1, -3, three seeds each) on
-    the demo's 4-fold CNN: the eligible candidate with the largest mean frontier D, +0.017 (look
-    0.05 and 0.1 gave more but fell over 0.5 points below all_views' accuracy in some condition).
+    the demo CNN of look table ``a7eb35e5e31c3b97``: the eligible candidate with the largest mean
+    frontier D, +0.009 (look 0.1 gave more but fell over 0.5 points below all_views' accuracy in
+    some condition; the earlier look 0.03, wrong -1 did in perturbed, 0.985 against 0.991).
     """
 
     correct: float = 1.0
     """R_class when the declared class is right."""
-    wrong: float = -1.0
+    wrong: float = -3.0
     """R_class when the declared class is wrong."""
     move_per_m: float = 0.004
     """lambda_1: cost per metre of arc travelled on the viewpoint circle."""
-    look: float = 0.03
+    look: float = 0.05
     """lambda_2: cost of taking one more look."""
     info: float = 0.1
     """w: reward per nat of realised belief-entropy reduction."""
