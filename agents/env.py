@@ -38,7 +38,7 @@ class RewardWeights:
 
     ``wrong`` and ``look`` were chosen on training-sector episodes by ``active-fls choose-reward``
     (agents/training/reward_search.py; grid look 0.003-0.1 x wrong -1, -3, three seeds each) on
-    the demo CNN of look table ``a7eb35e5e31c3b97``: the eligible candidate with the largest mean
+    the demo's channels-last CNN (0.921 single look): the eligible candidate with the largest mean
     frontier D, +0.009 (look 0.1 gave more but fell over 0.5 points below all_views' accuracy in
     some condition; the earlier look 0.03, wrong -1 did in perturbed, 0.985 against 0.991).
     """

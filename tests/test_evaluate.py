@@ -107,6 +107,35 @@ def test_evaluate_smoke(setup):
         assert (root / "report" / plot).stat().st_size > 0
 
 
+def test_live_timing_takes_turns_episode_by_episode(setup, monkeypatch):
+    """Live timing plays episode k of every agent before episode k + 1 of any, warm-up first, on
+    the first ``live_timing_episodes`` episodes, so a slow phase of the machine falls on every agent
+    alike; each agent's step times come from its own live looks."""
+    import agents.evaluation.evaluate as evaluate_module
+
+    root, table, policies = setup
+    played = []
+
+    def spy(env, agent, spec, seed, **kwargs):
+        record = play_episode(env, agent, spec, seed, **kwargs)
+        if isinstance(env.look_source, evaluate_module.LiveLookSource):
+            played.append((agent.name, spec, len(record.step_ms)))
+        return record
+
+    monkeypatch.setattr(evaluate_module, "play_episode", spy)
+    config = EvaluateConfig(out_dir=root / "turns", episodes=12, source="synthetic", live_timing_episodes=4,
+                            warmup_episodes=2, conditions=("clean",), agents=("sweep", "all_views", "proposed"),
+                            policy_dirs=(("proposed", policies["proposed"]),))
+    report = evaluate(config, table=table, perception=FakePerception(table.num_classes))
+    names = ["sweep", "all_views", "proposed"]
+    assert [name for name, _, _ in played] == names * 6
+    specs = [spec for _, spec, _ in played]
+    assert all(len({id(s) for s in specs[3 * k:3 * k + 3]}) == 1 for k in range(6))  # one episode per turn
+    assert len({id(s) for s in specs}) == 4  # warm-up episodes are the first timed ones
+    assert all(count == 8 for name, _, count in played if name == "all_views")
+    assert all(report["conditions"]["clean"]["agents"][name]["timing_source"] == "live" for name in names)
+
+
 def test_same_episodes_for_every_agent(setup):
     """Every look of every agent (not only the first) shows the frame and draw the episode spec
     fixes for that viewpoint, so agents differ only in which viewpoints they pick."""

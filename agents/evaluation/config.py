@@ -56,8 +56,9 @@ class EvaluateConfig:
     stop_confidences: tuple[float, ...] = ()
     """Extra confidence stops: each adds a row ``NAME@C`` for every confidence-stop baseline
     (greedy_eig, random, sweep) among ``agents``."""
-    live_timing_episodes: int = 20
-    """Episodes per agent and condition timed live with perception (0: table timing only)."""
+    live_timing_episodes: int = 50
+    """Episodes per agent and condition timed live with perception (0: table timing only); 50 give
+    65-400 looks per agent, enough for a median that one slow second does not move."""
     warmup_episodes: int = 5
     """Untimed episodes per agent before timing."""
     trajectory_agent: str = "proposed"

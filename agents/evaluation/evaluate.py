@@ -6,7 +6,7 @@ those episodes for every agent. Accuracies come from the cached look table; deci
 measured around ``agent.act`` in that run; whole-look and whole-episode times are measured live
 (``perception.observe`` on the frame image, decoded in advance; belief update; decision) on the first
 ``live_timing_episodes`` episodes when a perception pipeline is given or can be loaded, all in
-this process on one thread after warm-up. Without one, step and episode times are the table
+this process on one thread after warm-up, the agents taking turns episode by episode. Without one, step and episode times are the table
 run's and ``timing_source`` says ``table``.
 
 Writes ``report.json`` (``protocol`` and ``conditions.{clean,perturbed}.agents.NAME`` =
@@ -159,13 +159,24 @@ def _play_shard(shared: tuple[EvaluateConfig, LookTable, FusionModel],
             [record.episode_ms for record in records])
 
 
-def _live_times(config: EvaluateConfig, table: LookTable, agent: Agent, episodes: list[tuple[EpisodeSpec, int]],
-                live: LiveLookSource, fusion: FusionModel) -> tuple[list[float], list[float]]:
-    """Step and episode times of the first ``live_timing_episodes`` episodes, looks run live."""
-    live_env = ActiveFLSEnv(table, partition=config.partition, radius_m=config.radius_m, reward=config.reward,
-                            look_source=live, fusion=fusion, **agent.env_options)
-    timed = _timed_runs(live_env, agent, episodes[:config.live_timing_episodes], config.warmup_episodes)
-    return [ms for record in timed for ms in record.step_ms], [record.episode_ms for record in timed]
+def _live_times(config: EvaluateConfig, table: LookTable, agents: dict[str, Agent],
+                episodes: list[tuple[EpisodeSpec, int]], live: LiveLookSource,
+                fusion: FusionModel) -> dict[str, tuple[list[float], list[float]]]:
+    """Step and episode times per agent on the first ``live_timing_episodes`` episodes, looks run
+    live. The agents take turns episode by episode (warm-up too), so a slow phase of a shared
+    machine slows every agent alike instead of whichever agent it happens to fall on."""
+    envs = {name: ActiveFLSEnv(table, partition=config.partition, radius_m=config.radius_m, reward=config.reward,
+                               look_source=live, fusion=fusion, **agent.env_options)
+            for name, agent in agents.items()}
+    for spec, seed in episodes[:config.warmup_episodes]:
+        for name, agent in agents.items():
+            play_episode(envs[name], agent, spec, seed)
+    records: dict[str, list[EpisodeRecord]] = {name: [] for name in agents}
+    for spec, seed in episodes[:config.live_timing_episodes]:
+        for name, agent in agents.items():
+            records[name].append(play_episode(envs[name], agent, spec, seed))
+    return {name: ([ms for record in timed for ms in record.step_ms], [record.episode_ms for record in timed])
+            for name, timed in records.items()}
 
 
 def _context(config: EvaluateConfig, table: LookTable, fusion: FusionModel) -> AgentContext:
@@ -321,10 +332,10 @@ def evaluate(config: EvaluateConfig, table: LookTable | None = None, perception:
         c_key = list(CONDITIONS).index(condition)
         specs, seeds = (list(x) for x in zip(*episodes[condition]))
         results, logs_by_agent = {}, {}
+        live_times = _live_times(config, table, agents, episodes[condition], live, fusion) if live is not None else {}
         for name, agent in agents.items():
             logs, step_ms, episode_ms = played[condition, name]
-            if live is not None:
-                step_ms, episode_ms = _live_times(config, table, agent, episodes[condition], live, fusion)
+            step_ms, episode_ms = live_times.get(name, (step_ms, episode_ms))
             results[name] = summarize(logs, step_ms, episode_ms, report["protocol"]["timing_source"],
                                       np.random.default_rng([config.seed, c_key, 2]))
             if name == RELIABILITY_AGENT:
