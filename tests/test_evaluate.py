@@ -110,30 +110,39 @@ def test_evaluate_smoke(setup):
 def test_live_timing_takes_turns_episode_by_episode(setup, monkeypatch):
     """Live timing plays episode k of every agent before episode k + 1 of any, warm-up first, on
     the first ``live_timing_episodes`` episodes, so a slow phase of the machine falls on every agent
-    alike; each agent's step times come from its own live looks."""
+    alike; each live episode runs the pipeline once per look and is the table's episode, look for
+    look (perturbed draws included: the conditions' synthetic perturbations are not timed)."""
     import agents.evaluation.evaluate as evaluate_module
 
     root, table, policies = setup
     played = []
 
     def spy(env, agent, spec, seed, **kwargs):
+        calls = perception.calls
         record = play_episode(env, agent, spec, seed, **kwargs)
         if isinstance(env.look_source, evaluate_module.LiveLookSource):
             played.append((agent.name, spec, len(record.step_ms)))
+            assert perception.calls - calls == len(record.looks)  # the pipeline ran once per look
+            replay = play_episode(ActiveFLSEnv(table, partition="test", fusion=env.fusion, **agent.env_options),
+                                  agent, spec, seed)
+            assert [(look.viewpoint, look.frame, look.draw) for look in record.looks] == [
+                (look.viewpoint, look.frame, look.draw) for look in replay.looks]
+            assert np.array_equal(record.log().beliefs, replay.log().beliefs)  # the reported episode, look for look
         return record
 
     monkeypatch.setattr(evaluate_module, "play_episode", spy)
     config = EvaluateConfig(out_dir=root / "turns", episodes=12, source="synthetic", live_timing_episodes=4,
-                            warmup_episodes=2, conditions=("clean",), agents=("sweep", "all_views", "proposed"),
+                            warmup_episodes=2, conditions=("perturbed",), agents=("sweep", "all_views", "proposed"),
                             policy_dirs=(("proposed", policies["proposed"]),))
-    report = evaluate(config, table=table, perception=FakePerception(table.num_classes))
+    perception = FakePerception(table.num_classes)
+    report = evaluate(config, table=table, perception=perception)
     names = ["sweep", "all_views", "proposed"]
     assert [name for name, _, _ in played] == names * 6
     specs = [spec for _, spec, _ in played]
     assert all(len({id(s) for s in specs[3 * k:3 * k + 3]}) == 1 for k in range(6))  # one episode per turn
     assert len({id(s) for s in specs}) == 4  # warm-up episodes are the first timed ones
     assert all(count == 8 for name, _, count in played if name == "all_views")
-    assert all(report["conditions"]["clean"]["agents"][name]["timing_source"] == "live" for name in names)
+    assert all(report["conditions"]["perturbed"]["agents"][name]["timing_source"] == "live" for name in names)
 
 
 def test_same_episodes_for_every_agent(setup):

@@ -4,7 +4,8 @@
 offset in an even sector, start viewpoint, perturbed draw per viewpoint) and replays exactly
 those episodes for every agent. Accuracies come from the cached look table; decision times are
 measured around ``agent.act`` in that run; whole-look and whole-episode times are measured live
-(``perception.observe`` on the frame image, decoded in advance; belief update; decision) on the first
+(``perception.observe`` on the frame image, decoded in advance; belief update; decision; the
+episodes those of the table, the conditions' synthetic perturbations untimed) on the first
 ``live_timing_episodes`` episodes when a perception pipeline is given or can be loaded, all in
 this process on one thread after warm-up, the agents taking turns episode by episode. Without one, step and episode times are the table
 run's and ``timing_source`` says ``table``.
@@ -30,7 +31,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from agents.env import ActiveFLSEnv, EpisodeSpec
+from agents.env import ActiveFLSEnv, EpisodeSpec, TableLookSource
 from agents.episode import EpisodeRecord, play_episode
 from agents.evaluation.config import EvaluateConfig
 from agents.evaluation.metrics import (RELIABILITY_AGENT, EpisodeLog, frontier_statement, paired_difference,
@@ -57,9 +58,14 @@ class Perceiver(Protocol):
 class LiveLookSource:
     """Runs a look live with ``perception.observe`` (timing only).
 
-    The frames of the table are decoded from their PNG files once, up front: on a vehicle the
-    sonar hands over an image in memory, so reading files is not part of a look's time (the
-    GUIDE's ``step_ms``: preprocess, CNN, orientation, belief, decision)."""
+    A look's time is the GUIDE's ``step_ms``: preprocess, CNN, orientation, belief, decision. Two
+    things a vehicle does not compute stay out of it: reading files (the frames of the table are
+    decoded from their PNG files once, up front; the sonar hands over an image in memory) and the
+    synthetic occlusion and jitter of the perturbed and occluded_arc conditions (the world does
+    that to the image). So every live look runs the clean pipeline on the frame, whose cost does
+    not depend on the pixels, and hands the env the table's posterior and orientation of the
+    look's frame and draw: the timed episodes are the reported ones, look for look, perturbed
+    draws included."""
 
     def __init__(self, perception: Perceiver, table: LookTable) -> None:
         from models.turntable import read_gray  # local: only live timing reads images
@@ -70,12 +76,12 @@ class LiveLookSource:
         self._images = {sequence.sequence_id: [read_gray(Path(p)) for p in sequence.frame_paths]
                         for sequence in table.sequences}
         self.perception = perception
+        self._table = TableLookSource()
 
     def look(self, sequence: SequenceLooks, frame: int, draw: int,
              rng: np.random.Generator) -> tuple[np.ndarray, float]:
-        observation = self.perception.observe(self._images[sequence.sequence_id][frame], rng=rng,
-                                              perturbed=draw > 0)
-        return observation.posterior, float(observation.orientation_deg)
+        self.perception.observe(self._images[sequence.sequence_id][frame])
+        return self._table.look(sequence, frame, draw, rng)
 
 
 def draw_episodes(table: LookTable, count: int, condition: Condition | float,
