@@ -58,7 +58,7 @@ class EvaluateConfig:
     (greedy_eig, random, sweep) among ``agents``."""
     live_timing_episodes: int = 50
     """Episodes per agent and condition timed live with perception (0: table timing only); 50 give
-    65-400 looks per agent, enough for a median that one slow second does not move."""
+    65-400 timed looks per agent (1.3-8 looks an episode)."""
     warmup_episodes: int = 5
     """Untimed episodes per agent before timing."""
     trajectory_agent: str = "proposed"

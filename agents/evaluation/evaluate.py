@@ -7,8 +7,8 @@ measured around ``agent.act`` in that run; whole-look and whole-episode times ar
 (``perception.observe`` on the frame image, decoded in advance; belief update; decision; the
 episodes those of the table, the conditions' synthetic perturbations untimed) on the first
 ``live_timing_episodes`` episodes when a perception pipeline is given or can be loaded, all in
-this process on one thread after warm-up, the agents taking turns episode by episode. Without one, step and episode times are the table
-run's and ``timing_source`` says ``table``.
+this process on one thread after warm-up, the agents taking turns episode by episode. Without
+one, step and episode times are the table run's and ``timing_source`` says ``table``.
 
 Writes ``report.json`` (``protocol`` and ``conditions.{clean,perturbed}.agents.NAME`` =
 METRICS of :func:`agents.metrics.summarize`), ``report.md`` (the paper's Tables 1 and 2 plus
