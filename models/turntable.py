@@ -24,7 +24,8 @@ OBJECTS = (
 )
 EMPTY_PLATFORM = "rotating-platform"
 CROPS = ("object", "platform")
-POSES = tuple(p + d for p in ("sideways", "standing") for d in ("", *(a + b for a in "abcdefghijklmnopqrstuvwxyz" for b in "abcdefghijklmnopqrstuvwxyz")))  # real poses, then synthetic scene draws <pose>aa..zz (agents/synthetic.py)
+REAL_POSES = ("sideways", "standing")
+POSES = tuple(p + d for p in REAL_POSES for d in ("", *(a + b for a in "abcdefghijklmnopqrstuvwxyz" for b in "abcdefghijklmnopqrstuvwxyz")))  # real poses, then synthetic scene draws <pose>aa..zz (agents/synthetic.py)
 
 # The dataset README's 12 object classes. It lists the bottles as plastic-, metal-, glass- and
 # potion-glass-bottle; brown-glass-bottle and glass-jar are not named there and are put with the
@@ -72,6 +73,14 @@ class Frame:
     @property
     def sequence_id(self) -> str:
         return f"{self.object_name}/{self.crop}-{self.pose}"
+
+
+def real_pose(pose: str) -> str:
+    """The real pose a file name's pose stands for (a synthetic draw's ``sidewaysab`` -> ``sideways``)."""
+    for name in REAL_POSES:
+        if pose.startswith(name):
+            return name
+    raise ValueError(f"unknown pose {pose!r} (expected one of {REAL_POSES}, optionally with a draw tag)")
 
 
 def label_of(object_name: str, grouping: str) -> str:

@@ -1,24 +1,29 @@
 """The realism report (``active-fls realism``): its JSON schema and figure, a domain classifier
 whose held-out AUC is near 0.5 for one distribution on both sides and near 1 for clearly
-different ones, real test-sector frames never read, and bad input refused with one message."""
+different ones, real test-sector frames never read, a real recogniser's labels of the synthetic
+crops scored against each object's label under the checkpoint's grouping, and bad input refused
+with one message."""
 
 from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import asdict
 from itertools import product
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from agents.cli import main
 from agents.evaluation.realism import FIGURE_NAME, REPORT_NAME, REPORTED_STATISTICS, roc_auc
 from agents.simdata.config import SyntheticConfig
 from agents.simdata.synthetic import generate
+from models.cnn import CNNCheckpoint, CNNConfig, SonarCNN
 from models.splits import TRAIN, sector_partition
-from models.turntable import Task, TurntableDataset
+from models.turntable import Task, TurntableDataset, real_pose
 from sim.crop_statistics import STATISTICS
 
 OBJECTS = ("can", "wrench")
@@ -157,3 +162,52 @@ def test_realism_on_the_real_data(real_data_dir, tmp_path):
     training = _training_frames(real_data_dir, "can")
     assert report["crops"]["real"]["can"] == training
     assert report["statistics"]["can"]["real"]["width_beams"]["crops"] == training
+
+
+def _always(tmp_path: Path, classes: tuple[str, ...], answer: str, grouping: str = "objects17") -> Path:
+    """A checkpoint whose CNN answers `answer` for every image (zero weights into the last layer,
+    a large bias on that class)."""
+    model = SonarCNN(CNNConfig(len(classes), 4))
+    with torch.no_grad():
+        model.head[-1].weight.zero_()
+        model.head[-1].bias.copy_(torch.tensor([10.0 if name == answer else 0.0 for name in classes]))
+    path = tmp_path / f"always-{answer}-{grouping}.pt"
+    CNNCheckpoint(cnn_config=asdict(model.config), state_dict=model.state_dict(), class_names=classes,
+                  class_prior=np.full(len(classes), 1 / len(classes)), temperature=1.0,
+                  heldout_confusion=np.full((len(classes), len(classes)), 1 / len(classes)),
+                  data_manifest_hash="real", train_config={"grouping": grouping}).save(path)
+    return path
+
+
+def test_a_real_recogniser_is_scored_by_each_objects_label(sets, tmp_path):
+    """Hand-computed: a CNN that always says `can` recognises every rendered can and no wrench;
+    under the materials grouping, where both are metal, one that always says `metal` recognises both."""
+    always_can = _always(tmp_path, ("can", "valve", "wrench"), "can")
+    assert _realism(sets["sim"], sets["same"], tmp_path / "objects", "--recogniser", str(always_can)) == 0
+    transfer = json.loads((tmp_path / "objects" / REPORT_NAME).read_text())["real_recogniser"]
+    crops = TINY.per_object * TINY.frames
+    assert transfer["per_object"] == {"can": {"accuracy": 1.0, "crops": crops, "taken_for": ["can", 1.0]},
+                                      "wrench": {"accuracy": 0.0, "crops": crops, "taken_for": ["can", 1.0]}}
+    assert transfer["accuracy"] == 0.5 and transfer["chance"] == pytest.approx(1 / 3)
+    assert transfer["prediction_shares"] == {"can": 1.0, "valve": 0.0, "wrench": 0.0}
+    poses = sorted({real_pose(f.pose) for run in TurntableDataset.open(sets["sim"], Task("objects18")).sequences.values()
+                    for f in run})
+    assert sorted(transfer["by_pose"]) == poses
+    always_metal = _always(tmp_path, ("glass", "metal", "plastic"), "metal", grouping="materials6")
+    assert _realism(sets["sim"], sets["same"], tmp_path / "materials", "--recogniser", str(always_metal)) == 0
+    transfer = json.loads((tmp_path / "materials" / REPORT_NAME).read_text())["real_recogniser"]
+    assert transfer["accuracy"] == 1.0 and transfer["checkpoint"]["grouping"] == "materials6"
+
+
+@pytest.mark.parametrize("case, token", [("missing", "checkpoint not found"), ("corrupt", "not a readable"),
+                                         ("foreign-classes", "hold none of the synthetic set's objects")])
+def test_a_bad_recogniser_is_refused_with_one_message(sets, tmp_path, capsys, case, token):
+    path = {"missing": lambda: tmp_path / "nowhere.pt",
+            "corrupt": lambda: tmp_path / "corrupt.pt",
+            "foreign-classes": lambda: _always(tmp_path, ("valve", "glass-jar"), "valve")}[case]()
+    if case == "corrupt":
+        path.write_bytes(b"not a checkpoint")
+    assert _realism(sets["sim"], sets["same"], tmp_path / "out", "--recogniser", str(path)) == 2
+    error = capsys.readouterr().err
+    assert token in error and "Traceback" not in error, error
+    assert not (tmp_path / "out" / REPORT_NAME).exists()

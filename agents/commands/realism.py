@@ -1,6 +1,7 @@
 """``active-fls realism``: real training-sector crops against a synthetic set's, object by object.
 
-Crop statistics side by side and a domain classifier's held-out AUC, in realism.json and realism.png
+Crop statistics side by side and a domain classifier's held-out AUC, and optionally how a recogniser
+trained on real frames labels the synthetic crops, in realism.json and realism.png
 (agents/evaluation/realism.py).
 """
 
@@ -28,6 +29,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="training epochs of each fold's classifier")
     parser.add_argument("--seed", type=SEED, default=defaults.seed, help="seeds the balancing draws and the training")
     parser.add_argument("--threads", type=COUNT, default=defaults.threads, help="torch threads")
+    parser.add_argument("--recogniser", type=Path, default=None, metavar="CNN.pt",
+                        help="also score the synthetic crops with this recogniser, trained on real frames "
+                             "(`active-fls train-cnn`'s cnn.pt, e.g. runs/demo/cnn/cnn.pt): realism.json's "
+                             "real_recogniser")
     parser.set_defaults(func=run)
 
 
@@ -39,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     config = RealismConfig(epochs=args.epochs, seed=args.seed, threads=args.threads)
     data_dir = resolve_data_dir(args.data_dir)
     ensure_writable_dir(args.out, "the realism report")  # before the long part
-    report = realism_report(args.synthetic, data_dir, config)
+    report = realism_report(args.synthetic, data_dir, config, args.recogniser)
     json_path, figure_path = write_realism(report, args.out)
     classifier = report["domain_classifier"]
     print(f"domain classifier held-out AUC {classifier['auc']:.3f} (0.5: indistinguishable; "
@@ -50,5 +55,13 @@ def run(args: argparse.Namespace) -> int:
     for gap in report["largest_gaps"][:GAPS_SHOWN]:
         print(f"  {gap['statistic']:<28}{gap['mean_distance']:6.2f}   "
               f"{gap['worst_object']} {gap['worst_distance']:.2f}")
+    if "real_recogniser" in report:
+        transfer = report["real_recogniser"]
+        taken = max(transfer["prediction_shares"].items(), key=lambda item: item[1])
+        print(f"real recogniser on the synthetic crops: accuracy {transfer['accuracy']:.3f} (mean over objects; "
+              f"chance {transfer['chance']:.3f}); most predicted {taken[0]} ({taken[1]:.0%} of crops)")
+        for name, entry in sorted(transfer["per_object"].items(), key=lambda item: -item[1]["accuracy"]):
+            print(f"  {name:<22}{entry['accuracy']:.3f}   taken for {entry['taken_for'][0]} "
+                  f"({entry['taken_for'][1]:.0%})")
     print(f"report: {json_path}, figure {figure_path}")
     return 0

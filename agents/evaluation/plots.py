@@ -223,11 +223,14 @@ def plot_reliability(diagrams: Mapping[str, Sequence[Sequence[Sequence[float]]]]
 def plot_realism(report: Mapping, statistics: Sequence[str], path: str | os.PathLike) -> None:
     """Per object, real (training sectors) against synthetic mean +- spread of each of
     ``statistics`` (one panel each, titled with its mean standardised distance over objects), and
-    the domain classifier's held-out AUC per object (chance 0.5, target dashed)."""
+    the domain classifier's held-out AUC per object (chance 0.5, target dashed); with a
+    ``real_recogniser`` section, also its accuracy per object on the synthetic crops."""
     objects = list(report["statistics"])
     y = np.arange(len(objects))
+    transfer = report.get("real_recogniser")
+    panels = len(statistics) + 1 + (transfer is not None)
     columns = 4
-    rows = -(-(len(statistics) + 1) // columns)
+    rows = -(-panels // columns)
     figure, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 0.22 * len(objects) * rows + 1.5 * rows),
                                 sharey=True, squeeze=False, layout="constrained")
     for axis, name in zip(axes.flat, statistics):
@@ -249,7 +252,19 @@ def plot_realism(report: Mapping, statistics: Sequence[str], path: str | os.Path
     axis.set_xticks(np.linspace(0, 1, 6))
     axis.set_title(f"domain classifier held-out AUC (all: {classifier['auc']:.3f})", fontsize=9)
     axis.legend(fontsize=7)
-    for spare in axes.flat[len(statistics) + 1:]:
+    if transfer is not None:
+        axis = axes.flat[len(statistics) + 1]
+        scored = transfer["per_object"]
+        accuracy = [scored[o]["accuracy"] if o in scored else np.nan for o in objects]
+        bars = axis.barh(y, accuracy, color="tab:blue")
+        axis.bar_label(bars, labels=[f"{a:.2f} ({scored[o]['taken_for'][0]})" if o in scored else "" for a, o in
+                                     zip(accuracy, objects)], fontsize=6)
+        axis.axvline(transfer["chance"], color="grey", linestyle=":", label="chance")
+        axis.set_xlim(0, 1.6)  # room for the labels: accuracy (most predicted class)
+        axis.set_xticks(np.linspace(0, 1, 6))
+        axis.set_title(f"real recogniser on the sim crops (mean: {transfer['accuracy']:.3f})", fontsize=9)
+        axis.legend(fontsize=7)
+    for spare in axes.flat[panels:]:
         spare.set_axis_off()
     axes[0, 0].set_yticks(y, objects)
     for axis in axes[:, 0]:

@@ -1,6 +1,6 @@
 """The realism report: how far a synthetic set's crops are from the real ones, per object.
 
-Two views of one question (``active-fls realism``), written to ``realism.json`` and ``realism.png``:
+Views of one question (``active-fls realism``), written to ``realism.json`` and ``realism.png``:
 
 - crop statistics (`sim.crop_statistics`): per object, the mean and spread of each statistic over
   the real training-sector crops and over the synthetic set's crops, side by side, and their
@@ -12,6 +12,9 @@ Two views of one question (``active-fls realism``), written to ``realism.json`` 
   `models.preprocess.preprocess`, scored by its held-out ROC AUC (0.5: it cannot tell them
   apart; 1: it always can). No re-crop or occlusion augmentation, so any difference it can find
   counts against the simulator.
+- optionally (``--recogniser``), a recogniser trained on real frames labelling the synthetic crops
+  (:func:`recogniser_transfer`): which rendered objects carry the cues it learnt from the real
+  sonar, and what the others look like to it.
 
 Honesty of the held-out AUC: both domains are split in two parts by runs of neighbouring frames,
 never by single frames (neighbours look nearly identical). Real: the training sectors of every
@@ -37,13 +40,16 @@ import numpy as np
 from tqdm import tqdm
 
 from agents.evaluation.realism_config import RealismConfig
+from models.calibration import softmax
+from models.cnn import CNNCheckpoint
 from models.cnn_train_config import CNNTrainConfig
 from models.io import ensure_writable_dir, write_atomic
 from models.preprocess import preprocess
 from models.splits import TRAIN, sector_index, sector_partition
 from models.threads import set_torch_threads
 from models.train_cnn import FrameSet, fit, predict_logits
-from models.turntable import SYNTHETIC_MANIFEST, DatasetError, Frame, Task, TurntableDataset, read_gray
+from models.turntable import (SYNTHETIC_MANIFEST, DatasetError, Frame, Task, TurntableDataset, label_of, read_gray,
+                              real_pose)
 from sim.catalogue import REAL_BEAM_WIDTH_PX
 from sim.crop_statistics import STATISTICS, crop_statistics, standardised_distance, summarise
 
@@ -70,7 +76,7 @@ def _read(frames: list[Frame], parts: list[int], sequences: list[int], objects: 
     return FrameSet(images, np.array([objects.index(f.object_name) for f in frames], dtype=np.int64),
                     np.array([f.azimuth_deg for f in frames], dtype=np.float64), np.array(sequences, dtype=np.int64),
                     np.full(len(frames), TRAIN, dtype=np.int8), np.array(parts, dtype=np.int8),
-                    [str(f.path) for f in frames])
+                    [str(f.path) for f in frames], [real_pose(f.pose) for f in frames])
 
 
 def read_synthetic_manifest(sim_dir: Path) -> dict:
@@ -260,14 +266,68 @@ def domain_classifier(real: FrameSet, sim: FrameSet, objects: list[str], config:
     }
 
 
-def realism_report(sim_dir: Path, data_dir: Path, config: RealismConfig) -> dict:
-    """Statistics and domain classifier of the synthetic set against the real training sectors."""
+def recogniser_transfer(sim: FrameSet, objects: list[str], checkpoint: CNNCheckpoint, source: str, threads: int = 1) -> dict:
+    """How a recogniser trained on real frames labels the synthetic crops.
+
+    `checkpoint`'s deployed CNN (read from `source`; temperature included) classifies every crop of the set after the
+    same `models.preprocess.preprocess`. A crop counts as recognised when the CNN's top class is
+    its object's label under the checkpoint's grouping. If the simulator draws the cues the real
+    sonar shows, a CNN that learnt them from real frames finds them in the renders; where it does
+    not, ``taken_for`` says what the rendered object looks like to it instead. Unlike the sim-only
+    CNN of the sim-to-real experiment, no network is trained here, so two appearances rendered from
+    the same draws compare paired and in seconds. Objects outside the checkpoint's classes (the
+    empty turntable for a 17-object CNN) are listed and left out.
+    """
+    set_torch_threads(threads)
+    grouping = checkpoint.train_config.get("grouping", Task().grouping)
+    labels = {name: label_of(name, grouping) for name in objects}
+    scored = [name for name in objects if labels[name] in checkpoint.class_names]
+    if not scored:
+        raise DatasetError(f"{source}: its classes ({', '.join(checkpoint.class_names)}) hold none of the "
+                           f"synthetic set's objects ({', '.join(objects)})")
+    keep = np.flatnonzero(np.isin(sim.labels, [objects.index(name) for name in scored]))
+    views = [preprocess(sim.images[i]) for i in tqdm(keep, desc="recogniser views", unit="crop", leave=False)]
+    probabilities = softmax(predict_logits(checkpoint.model(), views), checkpoint.temperature)
+    predicted = probabilities.argmax(axis=1)
+    target = np.array([checkpoint.class_names.index(labels[objects[sim.labels[i]]]) for i in keep])
+    correct = predicted == target
+    crop_object = sim.labels[keep]
+    poses = np.asarray(sim.poses)[keep]
+    per_object = {}
+    for name in scored:
+        mine = crop_object == objects.index(name)
+        counts = np.bincount(predicted[mine], minlength=len(checkpoint.class_names))
+        top = int(np.argmax(counts))
+        per_object[name] = {"accuracy": float(correct[mine].mean()), "crops": int(mine.sum()),
+                            "taken_for": [checkpoint.class_names[top], float(counts[top] / mine.sum())]}
+    shares = np.bincount(predicted, minlength=len(checkpoint.class_names)) / len(predicted)
+    return {
+        "accuracy": float(np.mean([entry["accuracy"] for entry in per_object.values()])),
+        "chance": 1.0 / len(checkpoint.class_names),
+        "mean_true_class_probability": float(probabilities[np.arange(len(target)), target].mean()),
+        "per_object": per_object,
+        "by_pose": {pose: float(correct[poses == pose].mean()) for pose in sorted(set(poses))},
+        "prediction_shares": {name: float(share) for name, share in zip(checkpoint.class_names, shares)},
+        "objects_left_out": [name for name in objects if name not in scored],
+        "checkpoint": {"path": source, "content_hash": checkpoint.content_hash(),
+                       "data_manifest_hash": checkpoint.data_manifest_hash, "grouping": grouping},
+        "averaging": "accuracy: mean over objects of each object's share of crops recognised; by_pose and "
+                     "prediction_shares: over crops",
+    }
+
+
+def realism_report(sim_dir: Path, data_dir: Path, config: RealismConfig, recogniser: Path | None = None) -> dict:
+    """Statistics and domain classifier of the synthetic set against the real training sectors;
+    with `recogniser` (a CNN checkpoint trained on real frames), also :func:`recogniser_transfer`."""
     started = time.perf_counter()
+    checkpoint = CNNCheckpoint.load(recogniser) if recogniser is not None else None  # a bad file fails first
     manifest = read_synthetic_manifest(sim_dir)
     sim, objects, sim_hash = read_synthetic_crops(sim_dir)
+    transfer = (recogniser_transfer(sim, objects, checkpoint, str(recogniser), config.threads)
+                if checkpoint is not None else None)
     real = read_real_training_crops(data_dir, objects)
     statistics = compare_statistics(real, sim, objects)
-    return {
+    report = {
         "domain_classifier": domain_classifier(real, sim, objects, config),
         "statistics": statistics,
         "largest_gaps": largest_gaps(statistics),
@@ -277,8 +337,11 @@ def realism_report(sim_dir: Path, data_dir: Path, config: RealismConfig) -> dict
         "real_data": {"path": str(data_dir), "frames": "training sectors only (models.splits.sector_partition)"},
         "beam_width_px": REAL_BEAM_WIDTH_PX,
         "seed": config.seed,
-        "seconds": round(time.perf_counter() - started, 1),
     }
+    if transfer is not None:
+        report["real_recogniser"] = transfer
+    report["seconds"] = round(time.perf_counter() - started, 1)
+    return report
 
 
 def write_realism(report: dict, out_dir: Path) -> tuple[Path, Path]:
