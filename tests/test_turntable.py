@@ -1,6 +1,7 @@
 import pytest
 
-from models.turntable import DatasetError, Task, TurntableDataset, label_of, read_gray, scan_sequences, OBJECTS, GROUPINGS
+from models.turntable import (DatasetError, Task, TurntableDataset, label_of, read_gray, real_pose, scan_sequences, OBJECTS,
+                              GROUPINGS)
 
 
 def test_reader_discovers_sequences_and_azimuth(fake_turntable):
@@ -95,3 +96,10 @@ def test_images_no_sonar_crop_can_be_are_refused_before_decoding(tmp_path, width
     path.write_bytes(header + b"\x00" * 64)  # a bomb's data would follow; it is never decoded
     with pytest.raises(DatasetError, match=rf"{width} x {height} px cannot be a sonar crop"):
         read_gray(path)
+
+
+def test_a_synthetic_draws_pose_is_its_real_pose():
+    assert [real_pose(p) for p in ("sideways", "standing", "sidewaysab", "standingzz")] == [
+        "sideways", "standing", "sideways", "standing"]
+    with pytest.raises(ValueError, match="unknown pose 'upright'"):
+        real_pose("upright")
