@@ -193,8 +193,10 @@ def test_a_real_recogniser_is_scored_by_each_objects_label(sets, tmp_path):
     poses = sorted({real_pose(f.pose) for run in TurntableDataset.open(sets["sim"], Task("objects18")).sequences.values()
                     for f in run})
     assert sorted(transfer["by_pose"]) == poses
-    always_metal = _always(tmp_path, ("glass", "metal", "plastic"), "metal", grouping="materials6")
-    assert _realism(sets["sim"], sets["same"], tmp_path / "materials", "--recogniser", str(always_metal)) == 0
+    folder = tmp_path / "materials-cnn"  # a train-cnn folder stands for its cnn.pt
+    folder.mkdir()
+    _always(tmp_path, ("glass", "metal", "plastic"), "metal", grouping="materials6").rename(folder / "cnn.pt")
+    assert _realism(sets["sim"], sets["same"], tmp_path / "materials", "--recogniser", str(folder)) == 0
     transfer = json.loads((tmp_path / "materials" / REPORT_NAME).read_text())["real_recogniser"]
     assert transfer["accuracy"] == 1.0 and transfer["checkpoint"]["grouping"] == "materials6"
 

@@ -29,10 +29,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="training epochs of each fold's classifier")
     parser.add_argument("--seed", type=SEED, default=defaults.seed, help="seeds the balancing draws and the training")
     parser.add_argument("--threads", type=COUNT, default=defaults.threads, help="torch threads")
-    parser.add_argument("--recogniser", type=Path, default=None, metavar="CNN.pt",
+    parser.add_argument("--recogniser", type=Path, default=None, metavar="CNN",
                         help="also score the synthetic crops with this recogniser, trained on real frames "
-                             "(`active-fls train-cnn`'s cnn.pt, e.g. runs/demo/cnn/cnn.pt): realism.json's "
-                             "real_recogniser")
+                             "(`active-fls train-cnn`'s cnn.pt or its folder, e.g. runs/demo/cnn): "
+                             "realism.json's real_recogniser")
     parser.set_defaults(func=run)
 
 

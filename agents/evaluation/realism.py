@@ -44,6 +44,7 @@ from models.calibration import softmax
 from models.cnn import CNNCheckpoint
 from models.cnn_train_config import CNNTrainConfig
 from models.io import ensure_writable_dir, write_atomic
+from models.paths import cnn_checkpoint
 from models.preprocess import preprocess
 from models.splits import TRAIN, sector_index, sector_partition
 from models.threads import set_torch_threads
@@ -318,8 +319,11 @@ def recogniser_transfer(sim: FrameSet, objects: list[str], checkpoint: CNNCheckp
 
 def realism_report(sim_dir: Path, data_dir: Path, config: RealismConfig, recogniser: Path | None = None) -> dict:
     """Statistics and domain classifier of the synthetic set against the real training sectors;
-    with `recogniser` (a CNN checkpoint trained on real frames), also :func:`recogniser_transfer`."""
+    with `recogniser` (a CNN checkpoint trained on real frames, or the `train-cnn` folder holding
+    it), also :func:`recogniser_transfer`."""
     started = time.perf_counter()
+    if recogniser is not None and Path(recogniser).is_dir():
+        recogniser = cnn_checkpoint(recogniser)  # a `train-cnn` folder names its cnn.pt
     checkpoint = CNNCheckpoint.load(recogniser) if recogniser is not None else None  # a bad file fails first
     manifest = read_synthetic_manifest(sim_dir)
     sim, objects, sim_hash = read_synthetic_crops(sim_dir)
