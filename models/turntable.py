@@ -25,7 +25,10 @@ OBJECTS = (
 EMPTY_PLATFORM = "rotating-platform"
 CROPS = ("object", "platform")
 REAL_POSES = ("sideways", "standing")
-POSES = tuple(p + d for p in REAL_POSES for d in ("", *(a + b for a in "abcdefghijklmnopqrstuvwxyz" for b in "abcdefghijklmnopqrstuvwxyz")))  # real poses, then synthetic scene draws <pose>aa..zz (agents/synthetic.py)
+_DRAW_TAGS = tuple(a + b for a in "abcdefghijklmnopqrstuvwxyz" for b in "abcdefghijklmnopqrstuvwxyz")
+POSES = tuple(p + d for p in REAL_POSES for d in ("", *_DRAW_TAGS))
+"""Poses a file name may carry: the real ones, then synthetic scene draws <pose>aa..zz
+(agents/simdata/synthetic.py)."""
 
 # The dataset README's 12 object classes. It lists the bottles as plastic-, metal-, glass- and
 # potion-glass-bottle; brown-glass-bottle and glass-jar are not named there and are put with the

@@ -190,8 +190,8 @@ def test_a_real_recogniser_is_scored_by_each_objects_label(sets, tmp_path):
                                       "wrench": {"accuracy": 0.0, "crops": crops, "taken_for": ["can", 1.0]}}
     assert transfer["accuracy"] == 0.5 and transfer["chance"] == pytest.approx(1 / 3)
     assert transfer["prediction_shares"] == {"can": 1.0, "valve": 0.0, "wrench": 0.0}
-    poses = sorted({real_pose(f.pose) for run in TurntableDataset.open(sets["sim"], Task("objects18")).sequences.values()
-                    for f in run})
+    runs = TurntableDataset.open(sets["sim"], Task("objects18")).sequences.values()
+    poses = sorted({real_pose(frame.pose) for run in runs for frame in run})
     assert sorted(transfer["by_pose"]) == poses
     folder = tmp_path / "materials-cnn"  # a train-cnn folder stands for its cnn.pt
     folder.mkdir()

@@ -1,7 +1,7 @@
 import pytest
 
-from models.turntable import (DatasetError, Task, TurntableDataset, label_of, read_gray, real_pose, scan_sequences, OBJECTS,
-                              GROUPINGS)
+from models.turntable import (GROUPINGS, OBJECTS, DatasetError, Task, TurntableDataset, label_of, read_gray, real_pose,
+                              scan_sequences)
 
 
 def test_reader_discovers_sequences_and_azimuth(fake_turntable):

@@ -267,12 +267,14 @@ def domain_classifier(real: FrameSet, sim: FrameSet, objects: list[str], config:
     }
 
 
-def recogniser_transfer(sim: FrameSet, objects: list[str], checkpoint: CNNCheckpoint, source: str, threads: int = 1) -> dict:
+def recogniser_transfer(sim: FrameSet, objects: list[str], checkpoint: CNNCheckpoint, source: str,
+                        threads: int = 1) -> dict:
     """How a recogniser trained on real frames labels the synthetic crops.
 
-    `checkpoint`'s deployed CNN (read from `source`; temperature included) classifies every crop of the set after the
-    same `models.preprocess.preprocess`. A crop counts as recognised when the CNN's top class is
-    its object's label under the checkpoint's grouping. If the simulator draws the cues the real
+    `checkpoint`'s deployed CNN (read from `source`, which the report names; temperature
+    included) classifies every crop of the set after the same `models.preprocess.preprocess`. A
+    crop counts as recognised when the CNN's top class is its object's label under the
+    checkpoint's grouping. If the simulator draws the cues the real
     sonar shows, a CNN that learnt them from real frames finds them in the renders; where it does
     not, ``taken_for`` says what the rendered object looks like to it instead. Unlike the sim-only
     CNN of the sim-to-real experiment, no network is trained here, so two appearances rendered from
