@@ -1,6 +1,6 @@
-"""The realism report (``active-fls realism``): its JSON schema and figure, a domain classifier
-whose held-out AUC is near 0.5 for one distribution on both sides and near 1 for clearly
-different ones, real test-sector frames never read, a real recogniser's labels of the synthetic
+"""The realism report (``active-fls realism``): its JSON schema and figures, a domain classifier
+and cue probes whose held-out AUCs are near 0.5 for one distribution on both sides and near 1 for
+clearly different ones, real test-sector frames never read, a real recogniser's labels of the synthetic
 crops scored against each object's label under the checkpoint's grouping, and bad input refused
 with one message."""
 
@@ -18,7 +18,9 @@ import pytest
 import torch
 
 from agents.cli import main
-from agents.evaluation.realism import FIGURE_NAME, REPORT_NAME, REPORTED_STATISTICS, roc_auc
+from agents.evaluation.domain_cues import ALL_FAMILIES, CUE_FAMILIES
+from agents.evaluation.realism import (FIGURE_NAME, MEAN_VIEW_SIZE, REPORT_NAME, REPORTED_STATISTICS,
+                                       VIEWS_FIGURE_NAME, roc_auc)
 from agents.simdata.config import SyntheticConfig
 from agents.simdata.synthetic import generate
 from models.cnn import CNNCheckpoint, CNNConfig, SonarCNN
@@ -100,8 +102,16 @@ def test_one_distribution_on_both_sides_gives_auc_near_half(sets, capsys):
     assert report["crops"]["real"] == {o: _training_frames(sets["same"], o) for o in OBJECTS}
     assert report["crops"]["sim"] == {o: TINY.per_object * TINY.frames for o in OBJECTS}
     assert report["synthetic_set"]["config_hash"] == TINY.config_hash
-    assert (out / FIGURE_NAME).stat().st_size > 0
-    assert "held-out AUC" in capsys.readouterr().out
+    assert set(classifier["cues"]["auc"]) == {*CUE_FAMILIES, ALL_FAMILIES} == set(classifier["cues"]["what"])
+    assert all(0.0 <= auc <= 1.0 for auc in classifier["cues"]["auc"].values())
+    assert abs(classifier["cues"]["auc"][ALL_FAMILIES] - 0.5) < 0.2, classifier["cues"]
+    assert abs(np.median(list(classifier["cues"]["auc"].values())) - 0.5) < 0.15, classifier["cues"]
+    for views in report["mean_views"].values():
+        assert np.shape(views["real"]) == np.shape(views["sim"]) == (MEAN_VIEW_SIZE, MEAN_VIEW_SIZE)
+    assert set(report["mean_views"]) == set(OBJECTS)
+    assert (out / FIGURE_NAME).stat().st_size > 0 and (out / VIEWS_FIGURE_NAME).stat().st_size > 0
+    printed = capsys.readouterr().out
+    assert "held-out AUC" in printed and "level_distribution" in printed
 
 
 def test_inverted_images_are_told_apart(sets):
@@ -110,6 +120,7 @@ def test_inverted_images_are_told_apart(sets):
     classifier = json.loads((out / REPORT_NAME).read_text())["domain_classifier"]
     assert classifier["auc"] > 0.95, classifier
     assert min(classifier["per_object"].values()) > 0.9, classifier
+    assert classifier["cues"]["auc"][ALL_FAMILIES] > 0.9, classifier["cues"]
 
 
 def test_same_seed_gives_the_same_report(sets):

@@ -1,7 +1,8 @@
 """``active-fls realism``: real training-sector crops against a synthetic set's, object by object.
 
-Crop statistics side by side and a domain classifier's held-out AUC, and optionally how a recogniser
-trained on real frames labels the synthetic crops, in realism.json and realism.png
+Crop statistics side by side, a domain classifier's held-out AUC with a linear probe per cue family
+beside it, each object's mean view, and optionally how a recogniser trained on real frames labels
+the synthetic crops, in realism.json, realism.png and realism_views.png
 (agents/evaluation/realism.py).
 """
 
@@ -23,7 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                    description=__doc__.splitlines()[0])
     parser.add_argument("--synthetic", type=Path, required=True,
                         help="synthetic set made by `active-fls make-synthetic` (its folder, with manifest.json)")
-    parser.add_argument("--out", type=Path, required=True, help="folder for realism.json and realism.png")
+    parser.add_argument("--out", type=Path, required=True, help="folder for realism.json, realism.png and realism_views.png")
     add_data_dir(parser)
     parser.add_argument("--epochs", type=COUNT, default=defaults.epochs,
                         help="training epochs of each fold's classifier")
@@ -45,12 +46,15 @@ def run(args: argparse.Namespace) -> int:
     data_dir = resolve_data_dir(args.data_dir)
     ensure_writable_dir(args.out, "the realism report")  # before the long part
     report = realism_report(args.synthetic, data_dir, config, args.recogniser)
-    json_path, figure_path = write_realism(report, args.out)
+    json_path, figure_path, views_path = write_realism(report, args.out)
     classifier = report["domain_classifier"]
     print(f"domain classifier held-out AUC {classifier['auc']:.3f} (0.5: indistinguishable; "
           f"target <= {classifier['target_auc']:.2f})")
     for name, auc in sorted(classifier["per_object"].items(), key=lambda item: -item[1]):
         print(f"  {name:<22}{auc:.3f}")
+    print("by what: held-out AUC of a linear probe on each cue family alone")
+    for family, auc in sorted(classifier["cues"]["auc"].items(), key=lambda item: -item[1]):
+        print(f"  {family:<22}{auc:.3f}")
     print("largest statistic gaps (mean standardised distance over objects; worst object):")
     for gap in report["largest_gaps"][:GAPS_SHOWN]:
         print(f"  {gap['statistic']:<28}{gap['mean_distance']:6.2f}   "
@@ -63,5 +67,5 @@ def run(args: argparse.Namespace) -> int:
         for name, entry in sorted(transfer["per_object"].items(), key=lambda item: -item[1]["accuracy"]):
             print(f"  {name:<22}{entry['accuracy']:.3f}   taken for {entry['taken_for'][0]} "
                   f"({entry['taken_for'][1]:.0%})")
-    print(f"report: {json_path}, figure {figure_path}")
+    print(f"report: {json_path}, figures {figure_path}, {views_path}")
     return 0

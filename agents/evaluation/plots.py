@@ -220,15 +220,51 @@ def plot_reliability(diagrams: Mapping[str, Sequence[Sequence[Sequence[float]]]]
     _save(figure, path)
 
 
+def _cue_panel(axis, classifier: Mapping) -> None:
+    """Held-out AUC of the linear probe on each cue family (bars on the objects' y axis)."""
+    cues = classifier["cues"]["auc"]
+    families = sorted(cues, key=cues.get)
+    y = np.arange(len(families))
+    bars = axis.barh(y, [cues[f] for f in families], color="tab:purple")
+    axis.bar_label(bars, labels=[f"{cues[f]:.2f} {f}" for f in families], fontsize=6)
+    axis.axvline(0.5, color="grey", linestyle=":")
+    axis.axvline(classifier["target_auc"], color="black", linestyle="--", linewidth=1)
+    axis.set_xlim(0.4, 1.6)  # room for the labels: AUC and family
+    axis.set_xticks(np.linspace(0.5, 1, 6))
+    axis.tick_params(axis="y", left=False, labelleft=False)
+    axis.set_title("by what: linear probe per cue family, held-out AUC", fontsize=9)
+
+
+def plot_mean_views(views: Mapping, path: str | os.PathLike) -> None:
+    """Per object, the mean recogniser view of the real and the synthetic crops side by side, on
+    one grey scale (far range at the top, as in the crops)."""
+    objects = list(views)
+    columns = 6  # three objects per row, real and sim each
+    rows = -(-len(objects) // (columns // 2))
+    figure, axes = plt.subplots(rows, columns, figsize=(1.9 * columns, 2.0 * rows + 0.6), squeeze=False,
+                                layout="constrained")
+    stacked = np.array([views[o][side] for o in objects for side in ("real", "sim")])
+    low, high = np.percentile(stacked, [1, 99])
+    for axis in axes.flat:
+        axis.set_axis_off()
+    for k, name in enumerate(objects):
+        for j, side in enumerate(("real", "sim")):
+            axis = axes.flat[2 * k + j]
+            axis.imshow(np.asarray(views[name][side]), cmap="gray", vmin=low, vmax=high, interpolation="bilinear")
+            axis.set_title(f"{name}\n{side}", fontsize=7)
+    figure.suptitle("mean recogniser view per object: real training-sector crops against synthetic crops")
+    _save(figure, path)
+
+
 def plot_realism(report: Mapping, statistics: Sequence[str], path: str | os.PathLike) -> None:
     """Per object, real (training sectors) against synthetic mean +- spread of each of
     ``statistics`` (one panel each, titled with its mean standardised distance over objects), and
-    the domain classifier's held-out AUC per object (chance 0.5, target dashed); with a
+    the domain classifier's held-out AUC per object (chance 0.5, target dashed) and its cue probes; with a
     ``real_recogniser`` section, also its accuracy per object on the synthetic crops."""
     objects = list(report["statistics"])
     y = np.arange(len(objects))
     transfer = report.get("real_recogniser")
-    panels = len(statistics) + 1 + (transfer is not None)
+    panels = len(statistics) + 2 + (transfer is not None)
     columns = 4
     rows = -(-panels // columns)
     figure, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 0.22 * len(objects) * rows + 1.5 * rows),
@@ -264,6 +300,7 @@ def plot_realism(report: Mapping, statistics: Sequence[str], path: str | os.Path
         axis.set_xticks(np.linspace(0, 1, 6))
         axis.set_title(f"real recogniser on the sim crops (mean: {transfer['accuracy']:.3f})", fontsize=9)
         axis.legend(fontsize=7)
+    _cue_panel(axes.flat[panels - 1], classifier)  # last: its bars are families, not the objects of the row
     for spare in axes.flat[panels:]:
         spare.set_axis_off()
     axes[0, 0].set_yticks(y, objects)

@@ -1,6 +1,7 @@
 """The realism report: how far a synthetic set's crops are from the real ones, per object.
 
-Views of one question (``active-fls realism``), written to ``realism.json`` and ``realism.png``:
+Views of one question (``active-fls realism``), written to ``realism.json``, ``realism.png`` and
+``realism_views.png``:
 
 - crop statistics (`sim.crop_statistics`): per object, the mean and spread of each statistic over
   the real training-sector crops and over the synthetic set's crops, side by side, and their
@@ -11,7 +12,11 @@ Views of one question (``active-fls realism``), written to ``realism.json`` and 
   trained to tell real from synthetic crops after the recogniser's own
   `models.preprocess.preprocess`, scored by its held-out ROC AUC (0.5: it cannot tell them
   apart; 1: it always can). No re-crop or occlusion augmentation, so any difference it can find
-  counts against the simulator.
+  counts against the simulator. Beside it, a linear probe per cue family
+  (`agents.evaluation.domain_cues`: levels, spectrum, speckle grain, edges, range and bearing
+  profiles, coarse layout) on the same parts says by what the domains differ.
+- per object, the mean view of each domain (:func:`mean_views`): where the crops are bright or
+  dark on average.
 - optionally (``--recogniser``), a recogniser trained on real frames labelling the synthetic crops
   (:func:`recogniser_transfer`): which rendered objects carry the cues it learnt from the real
   sonar, and what the others look like to it.
@@ -36,9 +41,11 @@ from collections import Counter
 from dataclasses import asdict
 from pathlib import Path
 
+import cv2
 import numpy as np
 from tqdm import tqdm
 
+from agents.evaluation.domain_cues import ALL_FAMILIES, CUE_FAMILIES, cue_features, probe_scores
 from agents.evaluation.realism_config import RealismConfig
 from models.calibration import softmax
 from models.cnn import CNNCheckpoint
@@ -56,6 +63,7 @@ from sim.crop_statistics import STATISTICS, crop_statistics, standardised_distan
 
 REPORT_NAME = "realism.json"
 FIGURE_NAME = "realism.png"
+VIEWS_FIGURE_NAME = "realism_views.png"
 GROUPING = "objects18"
 """Every object folder, the empty turntable included (the synthetic set renders it too)."""
 REAL, SIM = 0, 1
@@ -229,7 +237,9 @@ def _evidence(model, frames: FrameSet, idx: np.ndarray) -> np.ndarray:
 
 def domain_classifier(real: FrameSet, sim: FrameSet, objects: list[str], config: RealismConfig) -> dict:
     """Fit a classifier on each part of both domains, score the other part; AUCs overall (objects
-    weighted equally) and per object, each the mean over the folds."""
+    weighted equally) and per object, each the mean over the folds. ``cues`` holds the same AUC
+    for a linear probe on each cue family of `agents.evaluation.domain_cues` (same parts, same
+    weights): by what the two domains differ."""
     set_torch_threads(config.threads)
     domains = np.concatenate([np.full(len(real.images), REAL), np.full(len(sim.images), SIM)]).astype(np.int64)
     crop_objects = np.concatenate([real.labels, sim.labels])
@@ -240,6 +250,9 @@ def domain_classifier(real: FrameSet, sim: FrameSet, objects: list[str], config:
     train_config = CNNTrainConfig(width=config.width, max_epochs=config.epochs, batch_size=config.batch_size,
                                   learning_rate=config.learning_rate, perturb_probability=0.0, recrop_probability=0.0,
                                   seed=config.seed, threads=config.threads)
+    is_sim = domains == SIM
+    cues = cue_features(preprocess(image) for image in
+                        tqdm(both.images, desc="cue features", unit="crop", leave=False))
     folds, named = [], list(enumerate(objects))
     for held in range(PARTS):
         train_idx = _balanced(crop_objects, domains, np.flatnonzero(both.fold != held),
@@ -247,24 +260,52 @@ def domain_classifier(real: FrameSet, sim: FrameSet, objects: list[str], config:
         model = fit(both, train_idx, None, 2, train_config, config.seed * PARTS + held, epochs=config.epochs,
                     desc=f"domain classifier {held + 1}/{PARTS}").model
         test_idx = np.flatnonzero(both.fold == held)
-        score, is_sim, held_objects = _evidence(model, both, test_idx), domains[test_idx] == SIM, crop_objects[test_idx]
+        score, held_sim, held_objects = _evidence(model, both, test_idx), is_sim[test_idx], crop_objects[test_idx]
+        weights = _per_domain_weights(held_objects, domains[test_idx])
         folds.append({
             "held_out_part": held,
-            "auc": roc_auc(score, is_sim, _per_domain_weights(held_objects, domains[test_idx])),
-            "per_object": {o: roc_auc(score[held_objects == k], is_sim[held_objects == k]) for k, o in named},
+            "auc": roc_auc(score, held_sim, weights),
+            "per_object": {o: roc_auc(score[held_objects == k], held_sim[held_objects == k]) for k, o in named},
+            "cue_auc": {family: roc_auc(probe_scores(features, is_sim, train_idx, test_idx), held_sim, weights)
+                        for family, features in cues.items()},
             "train_crops_per_domain": {o: int(np.sum(crop_objects[train_idx] == k)) // 2 for k, o in named},
-            "held_out_crops": {"real": int((~is_sim).sum()), "sim": int(is_sim.sum())},
+            "held_out_crops": {"real": int((~held_sim).sum()), "sim": int(held_sim.sum())},
             "train_auc": roc_auc(_evidence(model, both, train_idx), domains[train_idx] == SIM),
         })
     return {
         "auc": float(np.mean([fold["auc"] for fold in folds])),
         "per_object": {o: float(np.mean([fold["per_object"][o] for fold in folds])) for o in objects},
+        "cues": {
+            "auc": {family: float(np.mean([fold["cue_auc"][family] for fold in folds])) for family in cues},
+            "what": {**{family: what for family, (_, what) in CUE_FAMILIES.items()},
+                     ALL_FAMILIES: "every family's features together"},
+            "probe": "ridge logistic regression on one family's features of the recogniser's 64 x 64 view, "
+                     "fitted and scored on the same parts as the CNN (agents.evaluation.domain_cues)",
+        },
         "target_auc": AUC_TARGET,
         "folds": folds,
         "held_out": "real: alternate training sectors of each sequence; sim: alternate sequences of each object; "
                     "fitted on one part, scored on the other, mean over both folds",
         "config": asdict(config),
     }
+
+
+MEAN_VIEW_SIZE = 16
+"""Side of the per-object mean views in the report (block means of the recogniser's 64 x 64 view)."""
+
+
+def mean_views(real: FrameSet, sim: FrameSet, objects: list[str]) -> dict[str, dict[str, list]]:
+    """Per object and domain, the mean of the recogniser's views of its crops, block-averaged to
+    ``MEAN_VIEW_SIZE`` (rows along range, far range first as in the crops; columns along bearing):
+    where a domain's crops are bright or dark on average, e.g. shadows behind the object."""
+    means: dict[str, dict[str, list]] = {}
+    for k, name in enumerate(objects):
+        means[name] = {}
+        for side, crops in (("real", real), ("sim", sim)):
+            views = [preprocess(crops.images[i]) for i in np.flatnonzero(crops.labels == k)]
+            block = cv2.resize(np.mean(views, axis=0), (MEAN_VIEW_SIZE, MEAN_VIEW_SIZE), interpolation=cv2.INTER_AREA)
+            means[name][side] = np.round(block, 3).tolist()
+    return means
 
 
 def recogniser_transfer(sim: FrameSet, objects: list[str], checkpoint: CNNCheckpoint, source: str,
@@ -337,6 +378,7 @@ def realism_report(sim_dir: Path, data_dir: Path, config: RealismConfig, recogni
         "domain_classifier": domain_classifier(real, sim, objects, config),
         "statistics": statistics,
         "largest_gaps": largest_gaps(statistics),
+        "mean_views": mean_views(real, sim, objects),
         "crops": {name: {o: int(np.sum(crops.labels == k)) for k, o in enumerate(objects)}
                   for name, crops in (("real", real), ("sim", sim))},
         "synthetic_set": {"path": str(sim_dir), "config_hash": manifest["config_hash"], "manifest_hash": sim_hash},
@@ -350,11 +392,13 @@ def realism_report(sim_dir: Path, data_dir: Path, config: RealismConfig, recogni
     return report
 
 
-def write_realism(report: dict, out_dir: Path) -> tuple[Path, Path]:
-    """``realism.json`` and ``realism.png`` in ``out_dir``, each written atomically."""
-    from agents.evaluation.plots import plot_realism  # local: matplotlib only when writing
+def write_realism(report: dict, out_dir: Path) -> tuple[Path, Path, Path]:
+    """``realism.json``, ``realism.png`` and ``realism_views.png`` in ``out_dir``, each written
+    atomically."""
+    from agents.evaluation.plots import plot_mean_views, plot_realism  # local: matplotlib only when writing
 
     out_dir = ensure_writable_dir(out_dir, "the realism report")
     write_atomic(out_dir / REPORT_NAME, (json.dumps(report, indent=2) + "\n").encode())
     plot_realism(report, REPORTED_STATISTICS, out_dir / FIGURE_NAME)
-    return out_dir / REPORT_NAME, out_dir / FIGURE_NAME
+    plot_mean_views(report["mean_views"], out_dir / VIEWS_FIGURE_NAME)
+    return out_dir / REPORT_NAME, out_dir / FIGURE_NAME, out_dir / VIEWS_FIGURE_NAME
