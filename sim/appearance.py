@@ -118,6 +118,10 @@ class SimAppearance:
     """The boresight points at the support plus this share of the target's height: the real
     recordings centre the turntable in the 14 deg elevation beam (the whole plate and the floor
     around it are lit), which aiming at a tall object's mid-height at 40 deg grazing would not."""
+    boresight_offset_deg: float = 0.0
+    """Elevation angle by which the boresight passes above the aim point (`aim_height_fraction`):
+    the aim point sits this far below the beam's axis, so the two-way elevation pattern lights the
+    support's far side more than its near side. 0 centres the aim point in the beam."""
     seafloor_bounce: float = 0.1
     """Specular reflection coefficient of the seafloor for the double bounce."""
     transmission_gain: float = 0.5
@@ -283,6 +287,7 @@ PARAMETER_BOUNDS: dict[str, tuple[float, float]] = {
     "seafloor_reflectivity": (0.005, 1.0),
     "seafloor_bounce": (0.0, 1.0),
     "aim_height_fraction": (0.0, 1.0),
+    "boresight_offset_deg": (-7.0, 7.0),
     "transmission_gain": (0.0, 1.5),
     "reverberation_gain": (0.0, 1.5),
     "edge_gain": (0.0, 2.0),

@@ -5,7 +5,7 @@ The sonar head sits on a horizontal circle of radius ``distance_m`` around it, a
 ``viewpoint_deg`` (viewpoint k of n is at 360 k / n degrees), and the UUV's nose points at the
 circle's centre. The sonar is pitched down by the scene's tilt; unless told otherwise its
 altitude puts a point just above the target's support (`SimAppearance.aim_height_fraction` of the
-target's height) on the boresight, which centres the turntable in the elevation beam. The object itself is turned by
+target's height) `SimAppearance.boresight_offset_deg` below the boresight (on it by default). The object itself is turned by
 ``yaw_deg`` and may lie off the centre by ``target_offset_m`` (per-episode jitter), so the aspect
 the sonar sees is ``viewpoint_deg - yaw_deg``.
 
@@ -288,9 +288,16 @@ class SonarScene:
             object_name, pose)
 
     def boresight_altitude_m(self, object_name: str, distance_m: float, pose: str, on_platform: bool) -> float:
-        """Sonar altitude that puts the aim point (`aim_height_m`) on the boresight from `distance_m`."""
+        """Sonar altitude from which the aim point (`aim_height_m`) at `distance_m` lies
+        `SimAppearance.boresight_offset_deg` below the boresight (on it at 0)."""
         aim_height = self.aim_height_m(object_name, pose, on_platform)
-        return aim_height + distance_m * math.tan(math.radians(self.sonar_tilt_deg))
+        return aim_height + distance_m * math.tan(math.radians(self.aim_depression_deg))
+
+    @property
+    def aim_depression_deg(self) -> float:
+        """Depression angle of the aim point seen from the sonar (the look's grazing angle at the
+        target): the tilt plus `SimAppearance.boresight_offset_deg`."""
+        return self.sonar_tilt_deg + self.appearance.boresight_offset_deg
 
     @staticmethod
     def _support_height_m(physics: FlsPhysics, object_name: str, on_platform: bool) -> float:
@@ -449,7 +456,7 @@ class SonarScene:
             else:
                 top = float(physics.data.geom_xpos[geom][2] + physics.model.geom_size[geom][2])
             height = float(physics.debris_height_m(object_name, STANDING))
-            radius = bounce_radius_m(target.target_radius_m, height, self.sonar_tilt_deg)
+            radius = bounce_radius_m(target.target_radius_m, height, self.aim_depression_deg)
             centre = physics.data.geom_xpos[physics.debris_geom_ids(object_name)].mean(axis=0)
             bounced = bounce_paths(target.caster, hits, rotation, geom, target.support_body_id, top, target.bounce,
                                    target.is_target, centre, radius, target.target_radius_m)

@@ -175,4 +175,4 @@ def turntable_view_source(
     config = dataclasses.replace(appearance.sonar_config(sonar), range_min_m=max(slant_range_m - window_m, 0.1),
                                  range_max_m=slant_range_m + window_m, fan_width_px=fan_width_px)
     scene = SonarScene(config, appearance=appearance, sonar_tilt_deg=tilt_deg)
-    return SimViewSource(scene, crop), slant_range_m * math.cos(math.radians(tilt_deg))
+    return SimViewSource(scene, crop), slant_range_m * math.cos(math.radians(scene.aim_depression_deg))

@@ -152,6 +152,33 @@ def test_object_on_the_platform_sits_on_its_plate(mean_scene):
     assert physics.debris_position("can")[2] == pytest.approx(physics.platform_top_m)
 
 
+@pytest.mark.parametrize("offset", [-3.0, 0.0, 4.5])
+def test_boresight_offset_puts_the_aim_point_below_the_beam_axis(offset):
+    scene = SonarScene(ARIS_EXPLORER_3000, appearance=SimAppearance(boresight_offset_deg=offset))
+    scene.place("can", 90.0, 2.0, 0.0, on_platform=True)
+    physics = scene.target_model("can", True).physics
+    to_aim = np.array([0.0, 0.0, scene.aim_height_m("can", "standing", True)]) - physics.sonar_position
+    assert math.hypot(*to_aim[:2]) == pytest.approx(2.0)
+    assert math.degrees(math.atan2(-to_aim[2], math.hypot(*to_aim[:2]))) == pytest.approx(scene.sonar_tilt_deg + offset)
+    axis = physics.sonar_rotation[:, 0]
+    assert math.degrees(math.acos(axis @ to_aim / np.linalg.norm(to_aim))) == pytest.approx(abs(offset), abs=1e-6)
+
+
+def test_an_aim_point_below_the_axis_lights_the_far_side_of_the_plate():
+    """The two-way elevation pattern: the plate's far half lies nearer the beam's axis than its
+    near half once the aim point sits below the axis, and returns more than it does when the aim
+    point sits on the axis or above it (where grazing incidence leaves the far half darker)."""
+    far_over_near = {}
+    for offset in (-4.0, 0.0, 4.0):
+        scene = SonarScene(MEAN_CONFIG, appearance=SimAppearance(boresight_offset_deg=offset))
+        frame = scene.render("rotating-platform", 0.0, 1.8, 0.0, np.random.default_rng(0), on_platform=True)
+        rows = np.flatnonzero((frame.labels == SceneLabel.TARGET).any(axis=1))  # the plate is the target here
+        middle = (rows[0] + rows[-1]) // 2
+        plate = np.where(frame.labels == SceneLabel.TARGET, frame.polar, np.nan)
+        far_over_near[offset] = np.nanmean(plate[middle:]) / np.nanmean(plate[: middle])
+    assert far_over_near[-4.0] < far_over_near[0.0] < 1.0 < far_over_near[4.0], far_over_near
+
+
 def test_render_command_writes_its_files(tmp_path: Path):
     parser = argparse.ArgumentParser()
     render_command.register(parser.add_subparsers())

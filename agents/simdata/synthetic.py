@@ -102,9 +102,9 @@ def sample_draw(config: SyntheticConfig, object_index: int, draw: int) -> SceneD
 
 def draw_view_source(config: SyntheticConfig, draw: SceneDraw) -> tuple[SimViewSource, SimTarget]:
     """The view source (sonar and scene of the draw) and the target it looks at."""
-    slant_m = draw.distance_m / math.cos(math.radians(draw.tilt_deg))
     appearance = config.appearance.randomised(np.random.default_rng(draw.appearance_seed),
                                               config.randomisation.appearance_spread)
+    slant_m = draw.distance_m / math.cos(math.radians(draw.tilt_deg + appearance.boresight_offset_deg))
     base = config.sonar_config(appearance)
     window = config.randomisation.range_window_m
     sonar = dataclasses.replace(
