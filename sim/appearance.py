@@ -121,7 +121,10 @@ class SimAppearance:
     boresight_offset_deg: float = 0.0
     """Elevation angle by which the boresight passes above the aim point (`aim_height_fraction`):
     the aim point sits this far below the beam's axis, so the two-way elevation pattern lights the
-    support's far side more than its near side. 0 centres the aim point in the beam."""
+    support's far side more than its near side. 0 centres the aim point in the beam. The real empty
+    plate's training-sector frames, whose far side is the brighter, fit 4 deg best (mean-view row
+    profile, rms 0.18 against 0.69 at 0), but the 12-draw sim-only CNN scored 0.349 and 0.368 with
+    it on the real training sectors against 0.405 and 0.394 at 0 (seeds 0, 1; docs/sim2real.md)."""
     seafloor_bounce: float = 0.1
     """Specular reflection coefficient of the seafloor for the double bounce."""
     transmission_gain: float = 0.5
