@@ -274,6 +274,11 @@ class SimAppearance:
         """The flat parameters as a JSON-ready dict."""
         return self.to_flat()
 
+    def aim_depression_deg(self, tilt_deg: float) -> float:
+        """Depression angle of the aim point seen from a sonar tilted down by `tilt_deg` (the look's
+        grazing angle at the target): the tilt plus `boresight_offset_deg`."""
+        return tilt_deg + self.boresight_offset_deg
+
     @classmethod
     def from_json(cls, data: Mapping[str, float]) -> SimAppearance:
         """The inverse of `to_json`; names left out keep their defaults."""

@@ -5,9 +5,9 @@ The sonar head sits on a horizontal circle of radius ``distance_m`` around it, a
 ``viewpoint_deg`` (viewpoint k of n is at 360 k / n degrees), and the UUV's nose points at the
 circle's centre. The sonar is pitched down by the scene's tilt; unless told otherwise its
 altitude puts a point just above the target's support (`SimAppearance.aim_height_fraction` of the
-target's height) `SimAppearance.boresight_offset_deg` below the boresight (on it by default). The object itself is turned by
-``yaw_deg`` and may lie off the centre by ``target_offset_m`` (per-episode jitter), so the aspect
-the sonar sees is ``viewpoint_deg - yaw_deg``.
+target's height) `SimAppearance.boresight_offset_deg` below the boresight (on it by default).
+The object itself is turned by ``yaw_deg`` and may lie off the centre by ``target_offset_m``
+(per-episode jitter), so the aspect the sonar sees is ``viewpoint_deg - yaw_deg``.
 
 `SonarScene.sample_layout` draws the per-episode yaw, jitter and altitude change from a
 generator; `SonarScene.render` returns a `SonarFrame` (polar image, 8-bit image, labels, fan,
@@ -295,9 +295,8 @@ class SonarScene:
 
     @property
     def aim_depression_deg(self) -> float:
-        """Depression angle of the aim point seen from the sonar (the look's grazing angle at the
-        target): the tilt plus `SimAppearance.boresight_offset_deg`."""
-        return self.sonar_tilt_deg + self.appearance.boresight_offset_deg
+        """`SimAppearance.aim_depression_deg` at this scene's tilt."""
+        return self.appearance.aim_depression_deg(self.sonar_tilt_deg)
 
     @staticmethod
     def _support_height_m(physics: FlsPhysics, object_name: str, on_platform: bool) -> float:

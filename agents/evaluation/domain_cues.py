@@ -89,6 +89,9 @@ CUE_FAMILIES: dict[str, tuple[Callable[[np.ndarray], np.ndarray], str]] = {
 """Cue family -> (features of a (N, S, S) stack of views, what it carries)."""
 ALL_FAMILIES = "all_families"
 """The probe on every family's features together."""
+FAMILY_DESCRIPTIONS = {**{name: what for name, (_, what) in CUE_FAMILIES.items()},
+                       ALL_FAMILIES: "every family's features together"}
+"""What each probe of the report sees, by name."""
 
 
 def cue_features(views: Iterable[np.ndarray]) -> dict[str, np.ndarray]:

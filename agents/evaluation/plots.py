@@ -258,9 +258,9 @@ def plot_mean_views(views: Mapping, path: str | os.PathLike) -> None:
 
 def plot_realism(report: Mapping, statistics: Sequence[str], path: str | os.PathLike) -> None:
     """Per object, real (training sectors) against synthetic mean +- spread of each of
-    ``statistics`` (one panel each, titled with its mean standardised distance over objects), and
-    the domain classifier's held-out AUC per object (chance 0.5, target dashed) and its cue probes; with a
-    ``real_recogniser`` section, also its accuracy per object on the synthetic crops."""
+    ``statistics`` (one panel each, titled with its mean standardised distance over objects), the
+    domain classifier's held-out AUC per object (chance 0.5, target dashed) and its cue probes;
+    with a ``real_recogniser`` section, also its accuracy per object on the synthetic crops."""
     objects = list(report["statistics"])
     y = np.arange(len(objects))
     transfer = report.get("real_recogniser")

@@ -45,7 +45,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from agents.evaluation.domain_cues import ALL_FAMILIES, CUE_FAMILIES, cue_features, probe_scores
+from agents.evaluation.domain_cues import FAMILY_DESCRIPTIONS, cue_features, probe_scores
 from agents.evaluation.realism_config import RealismConfig
 from models.calibration import softmax
 from models.cnn import CNNCheckpoint
@@ -277,8 +277,7 @@ def domain_classifier(real: FrameSet, sim: FrameSet, objects: list[str], config:
         "per_object": {o: float(np.mean([fold["per_object"][o] for fold in folds])) for o in objects},
         "cues": {
             "auc": {family: float(np.mean([fold["cue_auc"][family] for fold in folds])) for family in cues},
-            "what": {**{family: what for family, (_, what) in CUE_FAMILIES.items()},
-                     ALL_FAMILIES: "every family's features together"},
+            "what": FAMILY_DESCRIPTIONS,
             "probe": "ridge logistic regression on one family's features of the recogniser's 64 x 64 view, "
                      "fitted and scored on the same parts as the CNN (agents.evaluation.domain_cues)",
         },

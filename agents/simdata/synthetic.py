@@ -104,7 +104,7 @@ def draw_view_source(config: SyntheticConfig, draw: SceneDraw) -> tuple[SimViewS
     """The view source (sonar and scene of the draw) and the target it looks at."""
     appearance = config.appearance.randomised(np.random.default_rng(draw.appearance_seed),
                                               config.randomisation.appearance_spread)
-    slant_m = draw.distance_m / math.cos(math.radians(draw.tilt_deg + appearance.boresight_offset_deg))
+    slant_m = draw.distance_m / math.cos(math.radians(appearance.aim_depression_deg(draw.tilt_deg)))
     base = config.sonar_config(appearance)
     window = config.randomisation.range_window_m
     sonar = dataclasses.replace(
