@@ -125,6 +125,13 @@ class SimAppearance:
     plate's training-sector frames, whose far side is the brighter, fit 4 deg best (mean-view row
     profile, rms 0.18 against 0.69 at 0), but the 12-draw sim-only CNN scored 0.349 and 0.368 with
     it on the real training sectors against 0.405 and 0.394 at 0 (seeds 0, 1; docs/sim2real.md)."""
+    heading_offset_deg: float = 0.0
+    """How far the sonar's heading is turned to port of its aim point, so the target lies to
+    starboard of the fan's centre (to port if negative): at this bearing for a level sonar, at less
+    for one looking down (3.8 deg for 5 at 40 deg). With an across-fan beam pattern
+    (`azimuth_edge_gain_db`) the target's side nearer the fan's centre is then lit the brighter."""
+    azimuth_edge_gain_db: float = _ARIS.azimuth_edge_gain_db
+    """Two-way sensitivity of the outermost beams re the centre beam (`SonarConfig`)."""
     seafloor_bounce: float = 0.1
     """Specular reflection coefficient of the seafloor for the double bounce."""
     transmission_gain: float = 0.5
@@ -198,6 +205,7 @@ class SimAppearance:
         return dataclasses.replace(
             base,
             specular_exponent=self.specular_exponent,
+            azimuth_edge_gain_db=self.azimuth_edge_gain_db,
             noise_intensity=self.noise_intensity,
             psf_range_bins=self.psf_range_bins,
             psf_beams=self.psf_beams,
@@ -296,6 +304,8 @@ PARAMETER_BOUNDS: dict[str, tuple[float, float]] = {
     "seafloor_bounce": (0.0, 1.0),
     "aim_height_fraction": (0.0, 1.0),
     "boresight_offset_deg": (-7.0, 7.0),
+    "heading_offset_deg": (-8.0, 8.0),
+    "azimuth_edge_gain_db": (-20.0, 0.0),
     "transmission_gain": (0.0, 1.5),
     "reverberation_gain": (0.0, 1.5),
     "edge_gain": (0.0, 2.0),

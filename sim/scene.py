@@ -3,9 +3,10 @@
 Geometry of a look. The target's nominal position is the world origin (the turntable centre).
 The sonar head sits on a horizontal circle of radius ``distance_m`` around it, at azimuth
 ``viewpoint_deg`` (viewpoint k of n is at 360 k / n degrees), and the UUV's nose points at the
-circle's centre. The sonar is pitched down by the scene's tilt; unless told otherwise its
-altitude puts a point just above the target's support (`SimAppearance.aim_height_fraction` of the
-target's height) `SimAppearance.boresight_offset_deg` below the boresight (on it by default).
+circle's centre, or `SimAppearance.heading_offset_deg` to port of it. The sonar is pitched down
+by the scene's tilt; unless told otherwise its altitude puts a point just above the target's
+support (`SimAppearance.aim_height_fraction` of the target's height)
+`SimAppearance.boresight_offset_deg` below the boresight (on it by default).
 The object itself is turned by ``yaw_deg`` and may lie off the centre by ``target_offset_m``
 (per-episode jitter), so the aspect the sonar sees is ``viewpoint_deg - yaw_deg``.
 
@@ -339,7 +340,8 @@ class SonarScene:
             raise ValueError(f"sonar_altitude_m must be > 0, got {sonar_altitude_m}")
         angle = math.radians(viewpoint_deg)
         sonar_position = np.array([distance_m * math.cos(angle), distance_m * math.sin(angle), sonar_altitude_m])
-        physics.place_sonar(sonar_position, heading_deg=viewpoint_deg + 180.0)
+        # Turning the nose to port (heading up) puts the aim point to starboard in the fan.
+        physics.place_sonar(sonar_position, heading_deg=viewpoint_deg + 180.0 + self.appearance.heading_offset_deg)
         physics.forward()
         aim = np.array([offset[0], offset[1], self.target_centre_height_m(object_name, pose, on_platform)])
         return {

@@ -122,7 +122,8 @@ class SimViewSource:
             )
         # No echo from the target: centre on where it should be, at the minimum crop size.
         fan = self.scene.fan
-        col, row = fan.range_azimuth_to_pixel(np.asarray(frame.meta["target_centre_range_m"]), np.asarray(0.0))
+        col, row = fan.range_azimuth_to_pixel(np.asarray(frame.meta["target_centre_range_m"]),
+                                                 np.asarray(frame.meta["target_centre_azimuth_deg"]))
         return float(row), float(col), 0.0, 0.0
 
     def _fixed_extent(self, frame: SonarFrame) -> tuple[float, float, float, float]:

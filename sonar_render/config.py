@@ -54,6 +54,10 @@ class SonarConfig:
     """Sub-beam rays sampling each beam across its azimuth width."""
     elevation_edge_gain_db: float = -6.0
     """Two-way elevation beam pattern at the aperture edge, relative to boresight (Gaussian in angle)."""
+    azimuth_edge_gain_db: float = 0.0
+    """Two-way sensitivity of the outermost beams relative to the centre beam (Gaussian in angle
+    across the fan; 0: every beam equally sensitive). A lens-array sonar's element directivity
+    dims echoes towards the fan's edges; the receiver noise, added after, is not dimmed."""
     specular_fraction: float = 0.3
     """Share of a surface's reflectivity returned as a specular lobe (the rest is Lambertian)."""
     specular_exponent: float = 40.0
@@ -169,6 +173,7 @@ class SonarConfig:
         self._require("azimuth_fov_deg", 0 < self.azimuth_fov_deg < 180, "must lie in (0, 180)")
         self._require("elevation_fov_deg", 0 < self.elevation_fov_deg < 90, "must lie in (0, 90)")
         self._require("elevation_edge_gain_db", self.elevation_edge_gain_db <= 0, "must be <= 0")
+        self._require("azimuth_edge_gain_db", self.azimuth_edge_gain_db <= 0, "must be <= 0")
         self._require("specular_fraction", 0 <= self.specular_fraction <= 1, "must lie in [0, 1]")
         self._require("specular_exponent", self.specular_exponent >= 1, "must be >= 1")
         for name in ("sidelobe_level_db", "sidelobe_floor_db"):
@@ -291,12 +296,14 @@ class SonarConfig:
 
     @cached_property
     def ray_weights(self) -> np.ndarray:
-        """Share of its beam's energy each ray carries: elevation beam pattern, summing to 1 per beam."""
+        """Share of its beam's energy each ray carries: the elevation beam pattern, summing per beam
+        to that beam's across-fan sensitivity (1 at the fan's centre, see `azimuth_edge_gain_db`)."""
         half = 0.5 * self.elevation_fov_deg
         pattern_db = self.elevation_edge_gain_db * (self.elevation_angles_deg / half) ** 2
         pattern = 10.0 ** (pattern_db / 10.0)
         pattern /= pattern.sum() * self.rays_per_beam
-        return np.tile(pattern, self.num_beams * self.rays_per_beam)
+        across_db = self.azimuth_edge_gain_db * (self.ray_azimuths_deg / (0.5 * self.azimuth_fov_deg)) ** 2
+        return np.tile(pattern, self.num_beams * self.rays_per_beam) * 10.0 ** (across_db / 10.0)
 
     # ----- loss and gain ---------------------------------------------------------------------
 

@@ -179,6 +179,43 @@ def test_an_aim_point_below_the_axis_lights_the_far_side_of_the_plate():
     assert far_over_near[-4.0] < far_over_near[0.0] < 1.0 < far_over_near[4.0], far_over_near
 
 
+@pytest.mark.parametrize("turn", [-5.0, 0.0, 6.5])
+def test_heading_offset_puts_the_aim_point_off_the_fan_centre(turn):
+    """The heading turns, the sonar stays where it was. The aim point, on the boresight before the
+    turn, then lies at azimuth atan2(cos t sin h, cos^2 t cos h + sin^2 t) for a sonar pitched down
+    by t (the aim point's direction in the turned vehicle's frame, seen from the pitched head):
+    the turn itself for a level sonar, less for one looking down, to starboard for a turn to port."""
+    centred = SonarScene(ARIS_EXPLORER_3000).place("can", 90.0, 2.0, 0.0, on_platform=True)
+    turned = SonarScene(ARIS_EXPLORER_3000, appearance=SimAppearance(heading_offset_deg=turn))
+    meta = turned.place("can", 90.0, 2.0, 0.0, on_platform=True)
+    assert meta["sonar_position_m"] == pytest.approx(centred["sonar_position_m"])
+    assert meta["target_centre_range_m"] == pytest.approx(centred["target_centre_range_m"])
+    physics = turned.target_model("can", True).physics
+    aim = physics.sonar_rotation.T @ (np.array([0.0, 0.0, turned.aim_height_m("can", "standing", True)])
+                                      - physics.sonar_position)
+    t, h = math.radians(turned.sonar_tilt_deg), math.radians(turn)
+    expected = math.degrees(math.atan2(math.cos(t) * math.sin(h), math.cos(t) ** 2 * math.cos(h) + math.sin(t) ** 2))
+    assert math.degrees(math.atan2(-aim[1], aim[0])) == pytest.approx(expected, abs=1e-6)
+    assert abs(meta["target_centre_azimuth_deg"] - expected) < 0.05  # the object's centre lies just above the aim
+
+
+def test_an_off_centre_target_is_lit_brighter_on_the_side_towards_the_fan_centre():
+    """With an across-fan beam pattern, the plate seen to starboard of the fan's centre returns
+    more from its port half than from its starboard half, the mirror image to port, and evenly
+    when centred."""
+    port_over_starboard = {}
+    for turn in (-5.0, 0.0, 5.0):
+        appearance = SimAppearance(heading_offset_deg=turn)
+        scene = SonarScene(dataclasses.replace(MEAN_CONFIG, azimuth_edge_gain_db=-12.0), appearance=appearance)
+        frame = scene.render("rotating-platform", 0.0, 1.8, 0.0, np.random.default_rng(0), on_platform=True)
+        plate = np.where(frame.labels == SceneLabel.TARGET, frame.polar, np.nan)
+        columns = np.flatnonzero((frame.labels == SceneLabel.TARGET).any(axis=0))
+        middle = (columns[0] + columns[-1] + 1) // 2
+        port_over_starboard[turn] = np.nanmean(plate[:, :middle]) / np.nanmean(plate[:, middle:])
+    assert port_over_starboard[-5.0] < 0.9 and port_over_starboard[5.0] > 1.1, port_over_starboard
+    assert port_over_starboard[0.0] == pytest.approx(1.0, abs=0.03), port_over_starboard
+
+
 def test_render_command_writes_its_files(tmp_path: Path):
     parser = argparse.ArgumentParser()
     render_command.register(parser.add_subparsers())

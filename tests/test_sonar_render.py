@@ -109,6 +109,30 @@ def test_wall_highlight_lands_in_its_range_bin(distance_m):
     assert image.labels[brightest_bin, centre_beam] == SURFACE_LABEL
 
 
+def test_across_fan_pattern_dims_the_outer_beams_and_not_the_noise():
+    """`azimuth_edge_gain_db` is a two-way Gaussian sensitivity across the fan: a wall seen by every
+    beam returns, per beam, the pattern's mean over the beam's rays times what it returns with a flat
+    pattern, so the outermost beams come out close to the edge gain; the receiver noise, added after
+    the echo, is the same in every beam."""
+    edge_db = -12.0
+    flat = dataclasses.replace(PLAIN, speckle_enabled=False, noise_intensity=0.0)
+    dimmed = dataclasses.replace(flat, azimuth_edge_gain_db=edge_db)
+    hits = wall_hits(flat, 2.0)
+    rng = np.random.default_rng(0)
+    per_beam = (form_polar_image(dimmed, hits, REFLECTIVITY, LABELS, rng).intensity.sum(axis=0)
+                / form_polar_image(flat, hits, REFLECTIVITY, LABELS, rng).intensity.sum(axis=0))
+    half = 0.5 * flat.azimuth_fov_deg
+    ray_gain = 10.0 ** (edge_db * (flat.ray_azimuths_deg / half) ** 2 / 10.0)
+    expected = np.bincount(flat.ray_beam_index, weights=ray_gain) / np.bincount(flat.ray_beam_index)
+    assert np.allclose(per_beam, expected, rtol=1e-4)
+    outer = 10.0 ** (edge_db * ((half - 0.5 * flat.beam_spacing_deg) / half) ** 2 / 10.0)
+    assert per_beam[0] == pytest.approx(outer, rel=0.01) and per_beam[-1] == pytest.approx(outer, rel=0.01)
+    assert per_beam[flat.num_beams // 2] == pytest.approx(1.0, abs=1e-3)
+    noise_only = dataclasses.replace(ARIS_EXPLORER_3000, speckle_enabled=False, azimuth_edge_gain_db=edge_db)
+    mean = form_polar_image(noise_only, no_hits(noise_only), REFLECTIVITY, LABELS, rng)
+    assert np.allclose(mean.intensity, noise_only.noise_intensity)
+
+
 def test_nothing_in_range_gives_only_noise():
     config = ARIS_EXPLORER_3000
     mean = form_polar_image(
