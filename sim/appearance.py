@@ -111,9 +111,10 @@ class SimAppearance:
     plate_bounce: float = 0.35
     """Specular (coherent) reflection coefficient of the plate's top for the object-support
     double bounce (intensity; 0 turns the double bounce off on the plate)."""
-    seafloor_reflectivity: float = 0.03
+    seafloor_reflectivity: float = 0.06
     """Diffuse backscatter of the seafloor (the real tank floor around the plate is 66 levels darker
-    than the plate, about 6 dB at the plate's incidence)."""
+    than the plate; 0.03 gave that with every beam equally sensitive, 0.06 with the across-fan
+    pattern, which dims the floor beside an off-centre target)."""
     aim_height_fraction: float = 0.15
     """The boresight points at the support plus this share of the target's height: the real
     recordings centre the turntable in the 14 deg elevation beam (the whole plate and the floor
@@ -125,11 +126,16 @@ class SimAppearance:
     plate's training-sector frames, whose far side is the brighter, fit 4 deg best (mean-view row
     profile, rms 0.18 against 0.69 at 0), but the 12-draw sim-only CNN scored 0.349 and 0.368 with
     it on the real training sectors against 0.405 and 0.394 at 0 (seeds 0, 1; docs/sim2real.md)."""
-    heading_offset_deg: float = 0.0
+    heading_offset_deg: float = 5.0
     """How far the sonar's heading is turned to port of its aim point, so the target lies to
     starboard of the fan's centre (to port if negative): at this bearing for a level sonar, at less
     for one looking down (3.8 deg for 5 at 40 deg). With an across-fan beam pattern
-    (`azimuth_edge_gain_db`) the target's side nearer the fan's centre is then lit the brighter."""
+    (`azimuth_edge_gain_db`) the target's side nearer the fan's centre is then lit the brighter.
+    Real crops are brighter on their port half (16 of 18 objects); fitted with the pattern to the
+    real empty plate's training-sector frames (mean-view column profile: rms 0.121 at 5 deg and
+    -12 dB, 0.362 centred and flat), the pair gives the other objects' renders about the real
+    crops' port-starboard difference (mean over objects 0.28 real, 0.28-0.38 rendered;
+    docs/sim2real.md)."""
     azimuth_edge_gain_db: float = _ARIS.azimuth_edge_gain_db
     """Two-way sensitivity of the outermost beams re the centre beam (`SonarConfig`)."""
     seafloor_bounce: float = 0.1

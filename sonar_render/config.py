@@ -54,10 +54,12 @@ class SonarConfig:
     """Sub-beam rays sampling each beam across its azimuth width."""
     elevation_edge_gain_db: float = -6.0
     """Two-way elevation beam pattern at the aperture edge, relative to boresight (Gaussian in angle)."""
-    azimuth_edge_gain_db: float = 0.0
+    azimuth_edge_gain_db: float = -12.0
     """Two-way sensitivity of the outermost beams relative to the centre beam (Gaussian in angle
     across the fan; 0: every beam equally sensitive). A lens-array sonar's element directivity
-    dims echoes towards the fan's edges; the receiver noise, added after, is not dimmed."""
+    dims echoes towards the fan's edges; the receiver noise, added after, is not dimmed. Fitted
+    with `sim.appearance.SimAppearance.heading_offset_deg` to the real empty plate's training-sector
+    crops, which are brighter on their port side (docs/sim2real.md)."""
     specular_fraction: float = 0.3
     """Share of a surface's reflectivity returned as a specular lobe (the rest is Lambertian)."""
     specular_exponent: float = 40.0
@@ -84,8 +86,10 @@ class SonarConfig:
     """Far side-lobe pedestal (coherent model): every beam also receives this share (intensity, dB)
     of the summed echo of its range row over all beams, so a strong glint draws a faint line across
     the whole fan, as ARIS images show. None turns it off."""
-    noise_intensity: float = 1e-4
-    """Mean intensity of the additive noise floor (after gain), in the relative intensity unit."""
+    noise_intensity: float = 7.943e-5
+    """Mean intensity of the additive noise floor (after gain), in the relative intensity unit (1 dB
+    below 1e-4, with `display_floor_db` 1 dB lower: the frames of echoes 1 dB stronger, which make up
+    for the across-fan pattern's loss at the target's bearing)."""
     speckle_model: str = "coherent"
     """``coherent``: every cell's echo is a complex amplitude with a random phase (diffuse part) and a
     steady part (glints), convolved with the beam and pulse point-spread function, then detected
@@ -126,12 +130,14 @@ class SonarConfig:
     """Each frame, every ray is moved to a random elevation inside its own elevation slice (drawn
     from the frame's generator): stratified sampling of the beam, so an object thinner than the
     ray spacing is hit in proportion to the share of the slice it covers instead of all or never."""
-    display_floor_db: float = -47.5
+    display_floor_db: float = -48.5
     """Intensity (dB re the relative unit) shown as 0 in the 8-bit image. The ARIS defaults of the
     display and speckle (floor, span, power, looks, point-spread widths) are fitted to the real
     empty-plate frames of the training sectors, rendered at 2.4 m and 40 deg with the default
     appearance (tests/test_sim_texture.py checks them): plate level median / std / skew
-    130 / 27 / -0.08 real, 128 / 30 / 0.07 sim; tank floor 64 / 22 / 0.23 real, 62 / 22 / 0.1 sim;
+    130 / 27 / -0.08 real, 126 / 32 / 0.11 sim; tank floor 64 / 22 / 0.23 real, 60 / 23 / 0.32 sim
+    (with every beam equally sensitive and the floor and noise 1 dB higher, before the across-fan
+    pattern: 128 / 30 / 0.07 and 62 / 22 / 0.1);
     intensity autocorrelation across pixels 0.71 0.43 0.17 0.12 0.09 real, 0.69 0.39 0.13 0.07 0.02
     sim; along range 0.38 0.09 real, 0.33 0.03 sim (with each row of a beam block one value,
     `sonar_render.fan`)."""

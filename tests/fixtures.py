@@ -12,9 +12,10 @@ from sonar_render import ARIS_EXPLORER_3000
 
 PLAIN_ARIS = dataclasses.replace(ARIS_EXPLORER_3000, psf_range_bins=0.0, psf_beams=0.0, detection_range_bins=0.0,
                                  sidelobe_level_db=None, sidelobe_floor_db=None, speckle_looks=1.0,
-                                 speckle_enabled=False, noise_intensity=0.0, elevation_jitter=False)
-"""The ARIS with expected images and no blur, side lobes, noise or jitter: each cell shows its own
-echo, so a test of a scene term knows where every echo lands."""
+                                 speckle_enabled=False, noise_intensity=0.0, elevation_jitter=False,
+                                 azimuth_edge_gain_db=0.0)
+"""The ARIS with expected images, every beam equally sensitive, and no blur, side lobes, noise or
+jitter: each cell shows its own echo, so a test of a scene term knows where every echo lands."""
 
 
 def synthetic_look_table(

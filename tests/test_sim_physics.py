@@ -288,8 +288,9 @@ def test_appearance_round_trips_and_names_every_parameter_with_bounds():
 
 def test_the_scene_renders_with_its_appearance():
     config = dataclasses.replace(PLAIN, elevation_jitter=True)
-    dim = SonarScene(config, appearance=SimAppearance(plate_reflectivity=0.1))
-    bright = SonarScene(config, appearance=SimAppearance(plate_reflectivity=0.4))
+    # On the darkest floor, so the plate's cells hold the plate's own echo.
+    dim = SonarScene(config, appearance=SimAppearance(plate_reflectivity=0.1, seafloor_reflectivity=0.005))
+    bright = SonarScene(config, appearance=SimAppearance(plate_reflectivity=0.4, seafloor_reflectivity=0.005))
     levels = []
     for scene in (dim, bright):
         frame = scene.render("can", 0.0, 2.0, 0.0, np.random.default_rng(0), on_platform=True)

@@ -77,7 +77,9 @@ def test_sonar_sits_on_the_circle_facing_the_target(scene, viewpoint):
     forward = rotation[:, 0]
     assert math.degrees(math.asin(-forward[2])) == pytest.approx(scene.sonar_tilt_deg, abs=1e-6)
     to_target = -position[:2] / np.linalg.norm(position[:2])
-    assert forward[:2] / np.linalg.norm(forward[:2]) == pytest.approx(to_target, abs=1e-9)
+    turn = math.radians(scene.appearance.heading_offset_deg)  # the nose that far to port (anticlockwise)
+    nose = np.array([[math.cos(turn), -math.sin(turn)], [math.sin(turn), math.cos(turn)]]) @ to_target
+    assert forward[:2] / np.linalg.norm(forward[:2]) == pytest.approx(nose, abs=1e-9)
     assert meta["sonar_altitude_m"] > 0
 
 
@@ -96,7 +98,8 @@ def test_every_object_is_visible_from_every_viewpoint(mean_scene):
 def test_box_face_highlight_lands_in_its_range_bin():
     # metal-box from viewpoint 0 with yaw 0, the sonar looking 5 deg down: its +x face (0.1 m out,
     # 8 cm tall, so within one range bin) meets the beam nearly square-on and glints.
-    scene = SonarScene(MEAN_CONFIG, appearance=FIRST_HITS, sonar_tilt_deg=5.0)
+    scene = SonarScene(MEAN_CONFIG, appearance=dataclasses.replace(FIRST_HITS, heading_offset_deg=0.0),
+                       sonar_tilt_deg=5.0)
     frame = scene.render("metal-box", 0.0, 3.0, 0.0, np.random.default_rng(0))
     sonar = scene.target_model("metal-box", False).physics.sonar_position
     face_range = math.hypot(sonar[0] - 0.101, sonar[2] - 0.04)
@@ -154,7 +157,7 @@ def test_object_on_the_platform_sits_on_its_plate(mean_scene):
 
 @pytest.mark.parametrize("offset", [-3.0, 0.0, 4.5])
 def test_boresight_offset_puts_the_aim_point_below_the_beam_axis(offset):
-    scene = SonarScene(ARIS_EXPLORER_3000, appearance=SimAppearance(boresight_offset_deg=offset))
+    scene = SonarScene(ARIS_EXPLORER_3000, appearance=SimAppearance(boresight_offset_deg=offset, heading_offset_deg=0.0))
     scene.place("can", 90.0, 2.0, 0.0, on_platform=True)
     physics = scene.target_model("can", True).physics
     to_aim = np.array([0.0, 0.0, scene.aim_height_m("can", "standing", True)]) - physics.sonar_position

@@ -33,9 +33,10 @@ SURFACE_LABEL = 1
 REFLECTIVITY = np.array([0.5])
 LABELS = np.array([SURFACE_LABEL], dtype=np.uint8)
 PLAIN = dataclasses.replace(ARIS_EXPLORER_3000, psf_range_bins=0.0, psf_beams=0.0, detection_range_bins=0.0,
-                            sidelobe_level_db=None,
-                            sidelobe_floor_db=None, speckle_looks=1.0)
-"""Coherent model with no point-spread function: each cell shows its own echo."""
+                            sidelobe_level_db=None, sidelobe_floor_db=None, speckle_looks=1.0,
+                            azimuth_edge_gain_db=0.0)
+"""Coherent model with no point-spread function and every beam equally sensitive: each cell shows
+its own echo."""
 INCOHERENT = dataclasses.replace(PLAIN, speckle_model="incoherent")
 """The incoherent model: mean intensity times an independent Gamma(looks) draw per cell."""
 
@@ -92,8 +93,8 @@ def test_geometry_is_consistent():
     config = ARIS_EXPLORER_3000
     assert config.range_bin_edges_m[0] == config.range_min_m and config.range_bin_edges_m[-1] == config.range_max_m
     assert np.allclose(np.linalg.norm(config.ray_directions, axis=1), 1.0)
-    per_beam = np.bincount(config.ray_beam_index, weights=config.ray_weights)
-    assert np.allclose(per_beam, 1.0)
+    flat = dataclasses.replace(config, azimuth_edge_gain_db=0.0)
+    assert np.allclose(np.bincount(flat.ray_beam_index, weights=flat.ray_weights), 1.0)
     assert np.allclose(np.degrees(np.arctan2(-config.ray_directions[:, 1], config.ray_directions[:, 0])),
                        config.ray_azimuths_deg)
 
@@ -359,7 +360,8 @@ def test_point_spread_function_has_its_side_lobes_and_pedestal():
         assert np.allclose(image[rows, 64 + k], level * 2 / k * plain[rows, 64], rtol=1e-4)
         assert np.allclose(image[rows, 64 - k], image[rows, 64 + k])
     # With the ARIS main lobe and pulse response too, the blur moves energy and makes none.
-    aris = dataclasses.replace(ARIS_EXPLORER_3000, speckle_enabled=False, noise_intensity=0.0, sidelobe_floor_db=None)
+    aris = dataclasses.replace(ARIS_EXPLORER_3000, speckle_enabled=False, noise_intensity=0.0, sidelobe_floor_db=None,
+                               azimuth_edge_gain_db=0.0)
     blurred = form_polar_image(aris, _point_echo(aris), REFLECTIVITY, LABELS, np.random.default_rng(0)).intensity
     assert blurred.sum(dtype=np.float64) == pytest.approx(plain.sum(dtype=np.float64), rel=1e-4)
     assert blurred[:, 63].sum() > 0.05 * blurred[:, 64].sum()  # the main lobe spreads into the next beam

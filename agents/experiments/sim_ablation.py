@@ -96,6 +96,9 @@ TERMS: dict[str, Term] = {
                              sonar={"elevation_jitter": False}),
     "elevation_pattern": Term("the elevation beam pattern (weaker echoes towards the aperture's edges); off: flat",
                               sonar={"elevation_edge_gain_db": 0.0}),
+    "across_fan_pattern": Term("the across-fan beam pattern with the target off the fan's centre (its port side the "
+                               "brighter); off: every beam equally sensitive, the target centred",
+                               appearance={"azimuth_edge_gain_db": 0.0, "heading_offset_deg": 0.0}),
     "beam_blocks": Term("each beam drawn as a block of constant value in the fan; off: interpolated across beams",
                         sonar={"beam_blocks": False}),
     "turntable_plate": Term("the turntable plate under the objects; off: every object on the seafloor",
