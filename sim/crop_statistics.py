@@ -20,6 +20,9 @@ operator would look at:
   brightest tenth), as a share of the crop's height: how deep into the object echoes come from;
 - ``front_share``: share of those bright pixels in the nearest quarter of that extent (1: every
   echo at the front edge);
+- ``port_balance``: mean level of the crop's left (port) half minus its right (starboard) half:
+  which side of the object the across-fan beam pattern lights the brighter (real crops +0.04 on
+  the mean of the objects, the target lying to starboard of the fan's centre; a flat pattern 0);
 - ``width_px`` / ``height_px``: the crop's size, which sets the object's scale after resizing.
 
 `crop_statistics` describes one crop; `summarise` pools crops into mean and standard deviation
@@ -34,7 +37,7 @@ import cv2
 import numpy as np
 
 STATISTICS = ("background_level", "object_level", "contrast", "centre_contrast", "dark_fraction", "speckle_length_range_px",
-              "speckle_length_bearing_px", "bright_depth", "front_share", "width_px", "height_px")
+              "speckle_length_bearing_px", "bright_depth", "front_share", "port_balance", "width_px", "height_px")
 """Names of the statistics, in report order."""
 
 DARK_LEVEL = 0.2
@@ -159,6 +162,7 @@ def crop_statistics(image: np.ndarray) -> dict[str, float]:
         "speckle_length_bearing_px": _correlation_length(texture, 1),
         "bright_depth": float(depth / rows),
         "front_share": front,
+        "port_balance": float(crop[:, : cols // 2].mean() - crop[:, cols - cols // 2 :].mean()),
         "width_px": float(cols),
         "height_px": float(rows),
     }

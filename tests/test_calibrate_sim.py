@@ -51,6 +51,23 @@ def test_recovers_a_known_reflectivity(stand_in_real, tmp_path):
     assert moved <= {"objects.can.reflectivity", "objects.wrench.reflectivity"}
 
 
+def test_recovers_the_side_of_the_fan_the_target_lies_on(tmp_path):
+    """The physics default turns the sonar 5 degrees to port (the target to starboard of the fan's
+    centre, its port side lit the brighter); a stand-in real set turned 5 degrees to starboard
+    lights the other side, and a fit of the heading alone finds the turn's sign from the crops'
+    `port_balance`."""
+    truth_deg = -SimAppearance().heading_offset_deg
+    real = tmp_path / "real"
+    generate(SyntheticConfig(per_object=2, frames=32, objects=("can",), seed=7,
+                             appearance=SimAppearance(heading_offset_deg=truth_deg)), real, progress=False)
+    config = _config(objects=("can",), global_trials=12, object_trials=0, parameters=("heading_offset_deg",))
+    result = calibrate(config, real, tmp_path / "cal.json", progress=False)
+    fitted = load_calibration(tmp_path / "cal.json").heading_offset_deg
+    assert fitted < -1.0, fitted
+    assert result["statistics"]["can"]["real"]["port_balance"]["mean"] < 0 < \
+        result["statistics"]["can"]["start"]["port_balance"]["mean"]
+
+
 def test_never_opens_a_test_sector_frame(stand_in_real, tmp_path):
     real = tmp_path / "real"
     shutil.copytree(stand_in_real, real)

@@ -37,3 +37,12 @@ def test_a_bright_line_leaves_the_centre_at_background_level():
     stats = crop_statistics(crop)
     assert stats["centre_contrast"] == pytest.approx(0.0, abs=1e-6)
     assert stats["object_level"] == pytest.approx(250 / 255)
+
+
+def test_port_balance_is_the_left_half_minus_the_right_half():
+    crop = np.full((40, 41), 100, dtype=np.uint8)
+    crop[:, :20] = 151  # the left (port) 20 columns; the middle column counts in neither half
+    crop[:, 20] = 250
+    stats = crop_statistics(crop)
+    assert stats["port_balance"] == pytest.approx(51 / 255)
+    assert crop_statistics(crop[:, ::-1])["port_balance"] == pytest.approx(-51 / 255)

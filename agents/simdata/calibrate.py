@@ -7,8 +7,9 @@ test-sector file is never opened, and no recogniser is trained.
 What it fits (`sim.appearance.SimAppearance`, flat names), in two stages:
 
 1. **scene-wide** (`GLOBAL_SEARCH`): receiver gain and display span and law, the pulse and beam
-   point-spread widths, the side lobes, speckle looks, the plate's backscatter and the shells'
-   transmission gain; objective: the mean over objects of each object's misfit;
+   point-spread widths, the side lobes, speckle looks, the plate's backscatter, the shells'
+   transmission gain, and the across-fan beam pattern with the heading offset that puts the
+   target off the fan's centre (which `port_balance` sees); objective: the mean over objects of each object's misfit;
 2. **per object** (`OBJECT_SEARCH`), one object at a time with the scene-wide values fixed:
    its reflectivity, specular share, transmission, reverberation and crop size in beams (the
    empty turntable: its crop size only); objective: that object's misfit.
@@ -58,6 +59,8 @@ GLOBAL_SEARCH: dict[str, tuple[float, float]] = {
     "speckle_looks": (1, 4),
     "plate_reflectivity": (0.05, 0.6),
     "transmission_gain": (0.0, 1.5),
+    "azimuth_edge_gain_db": (-20.0, 0.0),
+    "heading_offset_deg": (-8.0, 8.0),
 }
 """Search range of each scene-wide parameter (inside `SimAppearance.bounds`; integers stay integers).
 The seafloor's backscatter is not fitted: the real object crops show the plate, never the floor
