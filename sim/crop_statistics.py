@@ -21,7 +21,7 @@ operator would look at:
 - ``front_share``: share of those bright pixels in the nearest quarter of that extent (1: every
   echo at the front edge);
 - ``port_balance``: mean level of the crop's left (port) half minus its right (starboard) half:
-  which side of the object the across-fan beam pattern lights the brighter (real crops +0.04 on
+  which side of the object the across-fan beam pattern lights the brighter (real crops +0.035 on
   the mean of the objects, the target lying to starboard of the fan's centre; a flat pattern 0);
 - ``width_px`` / ``height_px``: the crop's size, which sets the object's scale after resizing.
 

@@ -20,11 +20,8 @@ from models.train_cnn import FrameSet
 from sim.appearance import load_calibration
 
 TINY = SyntheticConfig(per_object=1, frames=2, objects=("glass-bottle",), seed=0,
-                       appearance=load_calibration().replace_flat({"glint_steady_fraction": 0.5,
-                                                                   "azimuth_edge_gain_db": -12.0,
-                                                                   "heading_offset_deg": 5.0}))
-"""One object with shells and a ladder, every term on (the shipped calibration has no steady glints,
-and it predates the across-fan pattern, which it holds off)."""
+                       appearance=load_calibration().replace_flat({"glint_steady_fraction": 0.5}))
+"""One object with shells and a ladder, every term on (the shipped calibration has no steady glints)."""
 
 
 def _crop(config: SyntheticConfig) -> np.ndarray:

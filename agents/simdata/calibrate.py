@@ -9,7 +9,8 @@ What it fits (`sim.appearance.SimAppearance`, flat names), in two stages:
 1. **scene-wide** (`GLOBAL_SEARCH`): receiver gain and display span and law, the pulse and beam
    point-spread widths, the side lobes, speckle looks, the plate's backscatter, the shells'
    transmission gain, and the across-fan beam pattern with the heading offset that puts the
-   target off the fan's centre (which `port_balance` sees); objective: the mean over objects of each object's misfit;
+   target off the fan's centre (which `port_balance` sees); objective: the mean over objects of
+   each object's misfit;
 2. **per object** (`OBJECT_SEARCH`), one object at a time with the scene-wide values fixed:
    its reflectivity, specular share, transmission, reverberation and crop size in beams (the
    empty turntable: its crop size only); objective: that object's misfit.
